@@ -1,0 +1,3 @@
+from stair_detector.cli import main
+
+raise SystemExit(main())
