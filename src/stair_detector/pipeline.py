@@ -1,11 +1,509 @@
-"""The default detector (work in progress by the lead)."""
+"""The default detector: gravity frame, floor, flight profiles, steps, width, railing.
+
+Stages (each timed in `DetectionResult.stage_ms`):
+1. preprocess: range crop, voxel grid, normals facing the sensor;
+2. up: given gravity, or the dominant surface orientation, refined on the floor;
+3. floor (`pod`): the strongest horizontal level below the sensor, RANSAC-refined;
+4. seeds: candidate climbing directions from risers (vertical surfaces facing the sensor) and from
+   the layout of the points above and below the floor;
+5. flights (`stube`): the tread/riser polyline fitted to each seed's side profile (flight.py),
+   steps read off one by one, validated against the configured building-code ranges;
+6. railing: rails beside each measured edge, at rail height above the nosing line.
+"""
 from __future__ import annotations
+
+import time
+from typing import Optional
 
 import numpy as np
 
-from .result import DetectionResult
+from . import geometry as geo
+from .config import Config
+from .flight import NONE, fit_profile, tread_interior
+from .railing import find_railings
+from .result import DetectionResult, Floor, Staircase
 
 
-def detect_default(points: np.ndarray, config, gravity=None) -> DetectionResult:
-    up = (0.0, 0.0, 1.0) if gravity is None else tuple(-np.asarray(gravity))
-    return DetectionResult(points_in=len(points), runtime_ms=0.0, floor=None, staircases=[], up=up)
+class _Timer:
+    def __init__(self):
+        self.stages: dict = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.stages[name] = round((now - self._t) * 1000.0, 2)
+        self._t = now
+
+
+def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndarray] = None) -> DetectionResult:
+    timer = _Timer()
+    pre = config.preprocess
+    pts = geo.crop_range(points, pre.min_range_m, pre.max_range_m)
+    pts = geo.voxel_down(pts, pre.voxel_leaf_m)
+    if len(pts) < 10:
+        return DetectionResult(len(points), 0.0, None, [], (0.0, 0.0, 1.0), stage_ms=timer.stages)
+    normals = geo.normals_toward_sensor(pts, pre.normal_radius_m, pre.normal_max_nn)
+    timer.lap("preprocess")
+
+    rng = np.random.default_rng(config.seed)
+    if gravity is not None:
+        up = -geo.unit(gravity)
+    else:
+        up = geo.estimate_up(pts, normals, rng, config.floor.max_sensor_tilt_deg)
+    R = geo.rotation_to_up(up)
+    g_pts = pts @ R.T
+    g_nrm = normals @ R.T
+    timer.lap("up")
+
+    floor = _find_floor(g_pts, g_nrm, config)
+    if floor is not None and gravity is None:
+        # the floor's own normal is a better up than the voted one; re-express everything in it
+        normal, _, _ = floor
+        up = geo.unit(R.T @ normal)
+        R = geo.rotation_to_up(up)
+        g_pts = pts @ R.T
+        g_nrm = normals @ R.T
+        floor = _find_floor(g_pts, g_nrm, config)
+    timer.lap("floor")
+
+    floor_result = None
+    floor_h = None
+    on_floor = np.zeros(len(pts), bool)
+    if floor is not None:
+        normal_g, d_g, on_floor = floor
+        floor_h = -d_g / normal_g[2]
+        n_c = R.T @ normal_g
+        floor_result = Floor(plane=(*n_c, d_g), points=pts[on_floor])
+
+    staircases = []
+    if floor_h is not None:
+        staircases = _find_flights(g_pts, g_nrm, on_floor, floor_h, R, pts, config, timer)
+    else:
+        timer.lap("flights")
+    if config.railing.enabled:
+        for stair in staircases:
+            find_railings(stair, g_pts, R, config.railing)
+    timer.lap("railing")
+    return DetectionResult(points_in=len(points), runtime_ms=0.0, floor=floor_result, staircases=staircases,
+                           up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
+
+
+def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
+    """(normal, d, inlier mask) of the floor in the gravity frame: the strongest level below the sensor.
+
+    Heights of all points are histogrammed, not only those with clean normals: sparse lidar rings
+    on a distant floor have no reliable normal, but they all share its height.
+    """
+    fc = config.floor
+    z = g_pts[:, 2]
+    cos_h = np.cos(np.radians(fc.horizontal_tolerance_deg))
+    facing_up = g_nrm[:, 2] > cos_h
+    below = z < -0.15
+    if below.sum() < fc.min_points:
+        return None
+    lo = z[below].min()
+    bins = np.arange(lo, -0.15 + 0.02, 0.02)
+    if len(bins) < 2:
+        return None
+    # horizontal-facing points count double: a wall's ring arcs also pile up at one height
+    weights = np.where(facing_up[below], 2.0, 1.0)
+    hist, edges = np.histogram(z[below], bins=bins, weights=weights)
+    smooth = np.convolve(hist, [0.5, 1.0, 0.5], mode="same")
+    peak = int(np.argmax(smooth))
+    level = 0.5 * (edges[peak] + edges[peak + 1])
+    near = np.abs(z - level) < 0.06
+    cand = np.nonzero(near & (facing_up | (np.abs(g_nrm[:, 2]) > 0.5)))[0]
+    if len(cand) < fc.min_points:
+        cand = np.nonzero(near)[0]
+    if len(cand) < fc.min_points:
+        return None
+    fit = geo.ransac_plane(g_pts[cand], fc.ransac_distance_m, fc.ransac_iterations, config.seed)
+    if fit is None:
+        return None
+    normal, d, inl = fit
+    if normal[2] < 0:
+        normal, d = -normal, -d
+    if normal[2] < np.cos(np.radians(10.0)):
+        return None
+    # least-squares polish on the inliers: RANSAC's normal is only as good as its three samples
+    normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
+    if normal[2] < 0:
+        normal, d = -normal, -d
+    dist = g_pts @ normal + d
+    on_floor = np.abs(dist) < max(fc.ransac_distance_m, 0.02)
+    if on_floor.sum() < fc.min_points:
+        return None
+    return normal, d, on_floor
+
+
+def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
+    """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand."""
+    seeds = []
+    sin_v = np.sin(np.radians(cfg.vertical_tolerance_deg))
+    p = g_pts[candidates]
+    n = g_nrm[candidates]
+    vertical = np.abs(n[:, 2]) < sin_v
+    # risers face the sensor: the flight climbs away from their normal
+    if vertical.sum() >= 20:
+        climb = -n[vertical, :2]
+        climb /= np.linalg.norm(climb, axis=1, keepdims=True)
+        az = np.degrees(np.arctan2(climb[:, 1], climb[:, 0]))
+        hist, edges = np.histogram(az, bins=180, range=(-180, 180))
+        smooth = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
+        directions = []
+        for idx in np.argsort(-smooth)[:60]:
+            if smooth[idx] < 15 or len(directions) == 8:
+                break
+            ang = np.radians(0.5 * (edges[idx] + edges[idx + 1]))
+            d = np.array([np.cos(ang), np.sin(ang)])
+            if any(d @ prev > np.cos(np.radians(20)) for prev in directions):
+                continue
+            directions.append(d)
+            members = vertical.copy()
+            members[vertical] = (climb @ d) > np.cos(np.radians(12))
+            seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45))
+    # the layout of what rises above (or drops below) the floor: a flight is wide across its climb
+    for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)),
+                              (False, p[:, 2] < floor_h - 0.05)):
+        if region.sum() < 30:
+            continue
+        for members in _clusters_2d(p[region, :2], eps_m=0.3):
+            q = p[region][members, :2]
+            centre = q.mean(axis=0)
+            evals, evecs = np.linalg.eigh(np.cov((q - centre).T))
+            d = evecs[:, 0]
+            # ascending flights climb away from the sensor; descending ones climb toward it
+            if (d @ centre < 0) == ascending:
+                d = -d
+            seeds.extend((d, *box) for box in _boxes(q, d, eps_m=None))
+    return seeds
+
+
+def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
+    """Index arrays of the 2-D clusters of xy; DBSCAN runs on occupied cells, not on every point."""
+    cell = eps_m / 3.0
+    keys = np.floor(xy / cell).astype(np.int64)
+    uniq, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    centres = (uniq + 0.5) * cell
+    pcd = geo.to_o3d(np.column_stack([centres, np.zeros(len(centres))]))
+    cell_labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=1, print_progress=False))
+    labels = cell_labels[inverse]
+    out = []
+    for lab in np.unique(cell_labels):
+        members = np.nonzero(labels == lab)[0]
+        if lab >= 0 and len(members) >= min_points:
+            out.append(members)
+    return out
+
+
+def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
+    """((lat_lo, lat_hi), (s_lo, s_hi)) of each 2-D cluster of xy (one box when eps_m is None)."""
+    if len(xy) < 15:
+        return []
+    groups = [np.arange(len(xy))] if eps_m is None else _clusters_2d(xy, eps_m)
+    lat_dir = np.array([-d[1], d[0]])
+    out = []
+    for g in groups:
+        lat = xy[g] @ lat_dir
+        s = xy[g] @ d
+        out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max()))))
+    return out
+
+
+def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, pts, config, timer) -> list:
+    cfg = config.stairs
+    z = g_pts[:, 2]
+    ceiling = _ceiling_mask(g_pts)
+    candidates = np.nonzero(~on_floor & ~ceiling & (np.abs(z - floor_h) <= cfg.max_height_m)
+                            & (np.abs(z - floor_h) > 0.03))[0]
+    tall = _tall_structures(g_pts[candidates])
+    seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
+    is_tall = np.zeros(len(g_pts), bool)
+    is_tall[candidates[tall]] = True
+    timer.lap("seeds")
+    flights = []
+    used = np.zeros(len(g_pts), bool)
+    fits = []
+    for d, lat_box, s_box in seeds:
+        stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config)
+        if stair is not None:
+            fits.append(stair)
+    fits.sort(key=lambda item: -item[0])
+    for score, stair, members in fits:
+        if used[members].mean() > 0.3:
+            continue  # the same flight found from another seed
+        used |= _footprint(g_pts, stair._frame)
+        flights.append(stair)
+    timer.lap("flights")
+    return flights
+
+
+def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: float = 10.0) -> np.ndarray:
+    """The climb direction that stacks the risers sharpest in the side profile.
+
+    Seen along the right direction every riser collapses to one abscissa; a few degrees off, a
+    1 m wide riser smears over several centimetres and passes for a tread.
+    """
+    q = xy[use]
+    if len(q) < 20:
+        return d
+    base = np.arctan2(d[1], d[0])
+    best, best_score = d, -1.0
+    for step_deg in (1.0, 0.2):
+        centre = np.arctan2(best[1], best[0])
+        span = span_deg if step_deg == 1.0 else 1.0
+        for off in np.radians(np.arange(-span, span + 1e-9, step_deg)):
+            cand = np.array([np.cos(centre + off), np.sin(centre + off)])
+            sv = q @ cand
+            hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
+            score = float(np.sum(hist.astype(float) ** 2))
+            if score > best_score:
+                best, best_score = cand, score
+    del base
+    return best
+
+
+def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
+    """Points of horizontal levels above the sensor: a ceiling or a soffit, never a tread.
+
+    Judged by height alone: above the sensor, a ring arc's normal is as likely to point down as a
+    real ceiling's, so normals cannot tell.
+    """
+    z = g_pts[:, 2]
+    above = z > 0.3
+    mask = np.zeros(len(z), bool)
+    if above.sum() < 50:
+        return mask
+    bins = np.arange(0.3, z[above].max() + 0.04, 0.03)
+    if len(bins) < 2:
+        return mask
+    hist, edges = np.histogram(z[above], bins=bins)
+    for peak in np.nonzero(hist > max(min_fraction * above.sum(), 50))[0]:
+        level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
+        xy = g_pts[level, :2]
+        if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0:
+            mask |= level
+    return mask
+
+
+def _footprint(g_pts: np.ndarray, frame: dict) -> np.ndarray:
+    """Points over the ground a flight covers, so that no second flight is found in it."""
+    s = g_pts[:, :2] @ frame["d"]
+    lat = g_pts[:, :2] @ frame["lat_dir"]
+    s_lo, s_hi = sorted((frame["s_first"], frame["s_last"]))
+    return ((s > s_lo - 0.4) & (s < s_hi + 0.4) & (lat > frame["lat_lo"] - 0.2) & (lat < frame["lat_hi"] + 0.2))
+
+
+def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45) -> np.ndarray:
+    """Points in map cells whose content spans more height than a riser can: walls, posts, furniture.
+
+    They are kept out of the direction seeds and carry no weight in the profile fit, since a wall
+    at the back of a room faces the sensor exactly like a riser does.
+    """
+    keys = np.floor(p[:, :2] / cell_m).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    n = inverse.max() + 1 if len(inverse) else 0
+    hi = np.full(n, -np.inf)
+    lo = np.full(n, np.inf)
+    np.maximum.at(hi, inverse, p[:, 2])
+    np.minimum.at(lo, inverse, p[:, 2])
+    return (hi - lo)[inverse] > max_extent_m
+
+
+def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config):
+    cfg = config.stairs
+    lat_dir = np.array([-d[1], d[0]])
+    idx = candidates
+    p = g_pts[idx]
+    lat = p[:, :2] @ lat_dir
+    s_all = p[:, :2] @ d
+    margin = 0.3
+    sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
+    sel &= (s_all > s_box[0] - 0.6) & (s_all < s_box[1] + 3.0)
+    # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
+    n = g_nrm[idx]
+    along = (np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5)
+    sel &= ~along
+    idx, p = idx[sel], p[sel]
+    if len(idx) < cfg.min_step_points * cfg.min_steps:
+        return None
+    d = _refine_direction(p[:, :2], ~is_tall[idx], d)
+    s = p[:, :2] @ d
+    h = p[:, 2] - floor_h
+    weight = np.where(is_tall[idx], 0.0, 1.0)
+    tol_tread = max(cfg.level_tolerance_m, 0.02)
+    tol_riser = tol_tread + 0.02
+    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser)
+    if fit is None:
+        return None
+    return _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser)
+
+
+def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
+    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers."""
+    cfg = config.stairs
+    p = g_pts[idx]
+    s = p[:, :2] @ d
+    h = p[:, 2] - floor_h
+    lat_dir = np.array([-d[1], d[0]])
+    lat = p[:, :2] @ lat_dir
+    a, t, r = fit.a, fit.t, fit.r
+    tj, rj = fit.tread_j, fit.riser_j
+    min_pts = cfg.min_step_points
+
+    def count(j_tread, j_riser):
+        return int((tj == j_tread).sum() + (rj == j_riser).sum())
+
+    # step k going up: riser k and tread k; going down: riser 1-k and tread -k
+    up_steps = []
+    k = 1
+    while count(k, k) >= min_pts and k < 200:
+        up_steps.append(k)
+        k += 1
+    down_steps = []
+    k = 1
+    while count(-k, 1 - k) >= min_pts and k < 200:
+        down_steps.append(k)
+        k += 1
+    direction = "up" if len(up_steps) >= len(down_steps) else "down"
+    steps = up_steps if direction == "up" else down_steps
+    if len(steps) < cfg.min_steps:
+        return None
+
+    # level heights: measured tread heights where a tread was seen, else the fitted lattice
+    interior = tread_interior(s, tj, a, t, tol_riser)
+
+    def level_height(j):
+        m = (tj == j) & interior
+        return (float(np.median(h[m])), True) if m.sum() >= 3 else (j * r, False)
+
+    def nosing_position(j_riser, j_level):
+        m = rj == j_riser
+        if m.sum() >= 3:
+            return float(np.median(s[m])), True
+        m = tj == j_level
+        if m.sum() >= 3:
+            # the tread's front edge: its points nearest the lower level
+            return float(np.percentile(s[m], 2)), True
+        return a + j_riser * t, False
+
+    levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n
+    nosings = []  # (s, h, measured)
+    step_members = []
+    step_extent = []  # the same, with points on walls and posts, which reach the flight's edges
+    if direction == "up":
+        levels.append((0.0, True))
+        for k in steps:
+            levels.append(level_height(k))
+            pos, ok = nosing_position(k, k)
+            nosings.append((pos, levels[-1][0], ok))
+            step_members.append((tj == k) | (rj == k))
+            step_extent.append((fit.tread_all == k) | (fit.riser_all == k))
+    else:
+        levels.append((0.0, True))
+        for k in steps:
+            pos, ok = nosing_position(1 - k, 1 - k)
+            nosings.append((pos, levels[-1][0], ok))
+            levels.append(level_height(-k))
+            step_members.append((tj == -k) | (rj == 1 - k))
+            step_extent.append((fit.tread_all == -k) | (fit.riser_all == 1 - k))
+    rises = [abs(levels[i + 1][0] - levels[i][0]) for i in range(len(steps))]
+    runs = [abs(nosings[i + 1][0] - nosings[i][0]) for i in range(len(steps) - 1)]
+
+    # a flight ends where its steps stop being regular (a landing, a wall, the field of view)
+    n_ok = len(steps)
+    for i, rise in enumerate(rises):
+        if not (cfg.rise_min_m <= rise <= cfg.rise_max_m) or abs(rise - r) > cfg.max_rise_deviation_m:
+            n_ok = i
+            break
+    for i, run in enumerate(runs):
+        if i + 1 >= n_ok:
+            break
+        if abs(run - t) > cfg.max_run_deviation_m:
+            n_ok = i + 1
+            break
+    if n_ok < cfg.min_steps:
+        return None
+    steps, rises, runs = steps[:n_ok], rises[:n_ok], runs[:n_ok - 1]
+    nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
+
+    rise_m = float(np.mean(rises))
+    run_m = float(np.mean(runs)) if runs else float(t)
+    slope_deg = float(np.degrees(np.arctan2(rise_m, run_m)))
+    if not (cfg.rise_min_m <= rise_m <= cfg.rise_max_m and cfg.run_min_m <= run_m <= cfg.run_max_m
+            and cfg.slope_min_deg <= slope_deg <= cfg.slope_max_deg):
+        return None
+
+    # width: each step's lateral extent, the median over the steps that were well seen
+    extents = []
+    for m, m_all in zip(step_members, step_extent):
+        if m.sum() >= max(min_pts, 5):
+            lo, hi = np.percentile(lat[m_all | m], [0.5, 99.5])
+            extents.append((lo, hi))
+    if not extents:
+        return None
+    ext = np.array(extents)
+    lat_lo, lat_hi = float(np.median(ext[:, 0])), float(np.median(ext[:, 1]))
+    width = lat_hi - lat_lo
+    if width < cfg.min_width_m:
+        return None
+
+    members = np.zeros(len(idx), bool)
+    step_of_point = np.zeros(len(idx), np.int32)
+    for i, m in enumerate(step_members):
+        inside = m & (lat >= lat_lo - 0.05) & (lat <= lat_hi + 0.05)
+        members |= inside
+        step_of_point[inside] = i + 1
+
+    def to_cloud(s_val, lat_val, h_val):
+        g = s_val * np.append(d, 0.0) + lat_val * np.append(lat_dir, 0.0) + np.array([0.0, 0.0, h_val + floor_h])
+        return R.T @ g
+
+    nosing_pts = [(to_cloud(ns, lat_hi, nh), to_cloud(ns, lat_lo, nh)) for ns, nh, _ in nosings]
+    # left is the robot's left when facing the flight (the sensor frame's +y for a flight ahead)
+    centre_first = 0.5 * (nosing_pts[0][0] + nosing_pts[0][1])
+    view_dir = R @ centre_first
+    view_left = np.cross([0.0, 0.0, 1.0], [view_dir[0], view_dir[1], 0.0])
+    if view_left @ np.append(lat_dir, 0.0) < 0:
+        nosing_pts = [(right, left) for left, right in nosing_pts]
+        left_is_lat_hi = False
+    else:
+        left_is_lat_hi = True
+    first_left, first_right = nosing_pts[0]
+
+    # envelope plane through the nosings (the thesis's stair plane A, B, C, D)
+    ns_arr = np.array([[ns, nh] for ns, nh, _ in nosings])
+    if len(ns_arr) >= 2:
+        slope_fit = np.polyfit(ns_arr[:, 0], ns_arr[:, 1], 1)[0]
+    else:
+        slope_fit = r / t
+    normal_g = geo.unit(np.array([-slope_fit * d[0], -slope_fit * d[1], 1.0]))
+    anchor_g = np.array([*(ns_arr[0, 0] * d), ns_arr[0, 1] + floor_h])
+    normal_c = R.T @ normal_g
+    plane = (*normal_c, -float(normal_g @ anchor_g))
+
+    climb_c = R.T @ np.append(d, 0.0)
+    inlier_frac = float(members.sum() / max(len(idx), 1))
+    regularity = float(np.exp(-np.std(rises) / 0.02) * (np.exp(-np.std(runs) / 0.04) if runs else 0.8))
+    measured = np.mean([ok for _, _, ok in nosings])
+    confidence = float(np.clip(min(1.0, len(steps) / 4.0) * (0.4 + 0.6 * regularity) * (0.5 + 0.5 * measured)
+                               * min(1.0, 0.3 + inlier_frac), 0.0, 1.0))
+
+    stair = Staircase(
+        direction=direction, steps=len(steps), rise_m=rise_m, run_m=run_m, width_m=width, slope_deg=slope_deg,
+        height_m=float(sum(rises)), step_rises_m=[float(v) for v in rises], step_runs_m=[float(v) for v in runs],
+        first_nosing_left=tuple(first_left), first_nosing_right=tuple(first_right),
+        left_edge_distance_m=float(np.linalg.norm(first_left)), right_edge_distance_m=float(np.linalg.norm(first_right)),
+        railing_left=False, railing_right=False, railing_height_m=None, plane=tuple(float(c) for c in plane),
+        climb_direction=tuple(float(c) for c in climb_c), confidence=confidence,
+        nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
+        points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
+    )
+    # what the railing search needs, in the gravity frame
+    stair._frame = dict(d=d, lat_dir=lat_dir, lat_lo=lat_lo, lat_hi=lat_hi, floor_h=floor_h,
+                        s_first=float(ns_arr[0, 0]), s_last=float(ns_arr[-1, 0]), h_first=float(ns_arr[0, 1]),
+                        slope=float(slope_fit), left_is_lat_hi=left_is_lat_hi)
+    score = float(len(steps) * 1000 + members.sum())
+    return score, stair, idx[members]

@@ -1,0 +1,214 @@
+"""Fitting a staircase to the side profile of a flight, in the gravity-aligned frame.
+
+Sparse spinning lidars (an HDL-32E sees one ring per tread at 3 m) leave too few points per tread
+for local normals or per-step plane fits. What every sensor does give is the flight's side profile:
+projected on its climbing direction, every return lies on one polyline of treads and risers. We fit
+that polyline as a whole, nosing j at (a + j*t, j*r) relative to the floor (or landing) level, by
+alternating point-to-element assignment and least squares, then read each step off its own points.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .config import StairsConfig
+
+
+@dataclass
+class ProfileFit:
+    direction_xy: np.ndarray  # unit climb direction in the gravity frame's xy plane
+    a: float  # position of the virtual nosing 0 (floor level) along the direction
+    t: float  # run
+    r: float  # rise
+    inlier: np.ndarray  # bool per corridor point
+    tread_j: np.ndarray  # int per corridor point: tread level index, or a big sentinel
+    riser_j: np.ndarray  # int per corridor point: riser index, or a big sentinel
+    score: float = 0.0
+    tread_all: np.ndarray = None  # tread_j and riser_j with the weightless points too (for extents)
+    riser_all: np.ndarray = None
+
+
+@dataclass
+class Step:
+    index: int  # 1-based, counted from the robot's side
+    level_j: int  # tread level index of the step's upper tread (the level its nosing belongs to)
+    riser_j: int
+    nosing_s: float
+    nosing_h: float
+    nosing_measured: bool
+    height_measured: bool
+    points: np.ndarray = field(repr=False, default=None)  # indices into the corridor
+
+
+NONE = np.iinfo(np.int32).max
+
+
+def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> Optional[tuple]:
+    """(tan_alpha, c0, thickness) of the band of slope alpha holding the profile.
+
+    All points of a staircase lie between the nosing line and the parallel line through the inner
+    corners, one rise below: a band that is thinnest at the true slope.
+    """
+    if weight.sum() <= 0:
+        return None
+    angles = np.radians(np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 0.5))
+    window = cfg.rise_max_m + 0.02
+    best = None
+    for tan_a in np.tan(angles):
+        c = h - s * tan_a
+        lo, hi = c.min(), c.max()
+        nbins = max(int((hi - lo) / 0.01) + 1, 1)
+        hist = np.bincount(((c - lo) / 0.01).astype(int), weights=weight, minlength=nbins)
+        k = int(window / 0.01)
+        csum = np.concatenate([[0.0], np.cumsum(hist)])
+        if len(hist) <= k:
+            inside, start = csum[-1], 0
+        else:
+            sums = csum[k:] - csum[:-k]
+            start = int(np.argmax(sums))
+            inside = sums[start]
+        sel = (c >= lo + start * 0.01) & (c < lo + (start + k) * 0.01)
+        if sel.sum() < 3:
+            continue
+        c_sel, w_sel = c[sel], weight[sel]
+        q_lo, q_hi = _weighted_quantiles(c_sel, w_sel, (0.03, 0.97))
+        key = (inside, -(q_hi - q_lo))
+        if best is None or key[0] > best[0][0] * 1.02 or (key[0] >= best[0][0] * 0.98 and key[1] > best[0][1]):
+            best = (key, tan_a, q_hi, q_hi - q_lo)
+    if best is None:
+        return None
+    _, tan_a, c0, thickness = best
+    return tan_a, c0, thickness
+
+
+def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, qs) -> list:
+    order = np.argsort(values)
+    v, w = values[order], weights[order]
+    cdf = np.cumsum(w)
+    cdf /= cdf[-1]
+    return [float(v[min(np.searchsorted(cdf, q), len(v) - 1)]) for q in qs]
+
+
+def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float):
+    """Nearest tread or riser of the polyline for every profile point."""
+    jt = np.round(h / r).astype(np.int64)
+    dt = np.abs(h - jt * r)
+    # a tread j spans s in [a + j t, a + (j + 1) t]
+    s_rel = (s - a) / t
+    on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
+    dt = np.where(on_tread_span, dt, np.inf)
+    jr = np.round(s_rel).astype(np.int64)
+    dr = np.abs(s - (a + jr * t))
+    h_rel = h / r
+    on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
+    dr = np.where(on_riser_span, dr, np.inf)
+    is_tread = (dt / tol_tread) <= (dr / tol_riser)
+    inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
+    tread_j = np.where(inlier & is_tread, jt, NONE)
+    riser_j = np.where(inlier & ~is_tread, jr, NONE)
+    return inlier, tread_j, riser_j
+
+
+def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
+                tol_tread: float, tol_riser: float) -> Optional[ProfileFit]:
+    """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level."""
+    init = slope_band_init(s, h, weight, cfg)
+    if init is None:
+        return None
+    tan_a, c0, thickness = init
+    r = float(np.clip(thickness / 0.94, cfg.rise_min_m * 0.7, cfg.rise_max_m * 1.2))
+    t = r / tan_a
+    # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
+    a = -c0 / tan_a
+    best = None
+    for r_try in _rise_candidates(h, weight, r, cfg):
+        fit = _refine(s, h, weight, a, r_try / tan_a, r_try, cfg, tol_tread, tol_riser)
+        if fit is not None and (best is None or fit.score > best.score):
+            best = fit
+    return best
+
+
+def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsConfig) -> list:
+    """The band thickness under-estimates the rise when corners are unsampled; try the periodogram's
+    best rise too (tread levels sit at integer multiples of the rise above the floor)."""
+    rises = np.arange(cfg.rise_min_m, cfg.rise_max_m + 1e-9, 0.0025)
+    phase = np.exp(2j * np.pi * h[None, :] / rises[:, None])
+    power = np.abs(phase @ weight) / max(weight.sum(), 1e-9)
+    # sub-multiples of the true rise score as well: prefer the largest rise close to the best power
+    good = np.nonzero(power >= 0.85 * power.max())[0]
+    r_period = float(rises[good[-1]]) if len(good) else r0
+    cands = [r0, r_period]
+    return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
+
+
+def tread_interior(s: np.ndarray, tread_j: np.ndarray, a: float, t: float, margin_m: float) -> np.ndarray:
+    """Points of tread j lying clear of the risers at its two ends."""
+    s_rel = s - (a + tread_j.astype(float) * t)
+    return (s_rel > margin_m) & (s_rel < t - margin_m)
+
+
+def _rise_from_risers(h: np.ndarray, j: np.ndarray) -> Optional[float]:
+    """The rise from risers alone (a flight above the sensor shows no treads).
+
+    Riser j spans heights [(j - 1) r, j r], so every point bounds r from both sides; over many
+    risers the bounds close in on r even when each riser holds only two or three ring arcs.
+    """
+    up = j >= 1
+    if up.sum() < 3 or len(np.unique(j[up])) < 2:
+        return None
+    h, j = h[up], j[up].astype(float)
+    lo = float(np.max(h / j))
+    upper = j >= 2
+    hi = float(np.min(h[upper] / (j[upper] - 1))) if upper.any() else lo
+    return 0.5 * (lo + hi) if hi >= lo else lo
+
+
+def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[ProfileFit]:
+    inlier = tread_j = riser_j = None
+    for _ in range(10):
+        if not (0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m):
+            return None
+        inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+        tsel = (tread_j != NONE) & (tread_j != 0) & (weight > 0)
+        # a riser's ring arc near a tread level is no measure of that level: use tread interiors
+        tsel &= tread_interior(s, tread_j, a, t, tol_riser)
+        rsel = (riser_j != NONE) & (weight > 0)
+        new_r = r
+        if tsel.sum() >= 3 and len(np.unique(tread_j[tsel])) >= 2:
+            jt = tread_j[tsel].astype(float)
+            w = weight[tsel]
+            new_r = float(np.sum(w * jt * h[tsel]) / np.sum(w * jt * jt))
+        else:
+            bound = _rise_from_risers(h[rsel], riser_j[rsel])
+            if bound is not None:
+                new_r = bound
+        new_a, new_t = a, t
+        jr = riser_j[rsel]
+        if rsel.sum() >= 3 and len(np.unique(jr)) >= 2:
+            A = np.stack([np.ones(rsel.sum()), jr.astype(float)], axis=1)
+            w = np.sqrt(weight[rsel])
+            sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
+            new_a, new_t = float(sol[0]), float(sol[1])
+        elif rsel.sum() >= 3:
+            # one riser: keep the run, slide the lattice so that riser sits where it was seen
+            j0 = int(jr[0])
+            new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
+        else:
+            # no risers in sight (a flight seen from its top): keep the slope, scale the run
+            new_t = t * new_r / r
+        converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
+        a, t, r = new_a, new_t, new_r
+        if converged:
+            break
+    if not (0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m):
+        return None
+    inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+    tread_all, riser_all = tread_j, riser_j
+    # weightless points (walls) may lie on the polyline, but they are no evidence of a step
+    tread_j = np.where(weight > 0, tread_j, NONE)
+    riser_j = np.where(weight > 0, riser_j, NONE)
+    score = float(weight[inlier].sum())
+    return ProfileFit(direction_xy=None, a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
+                      score=score, tread_all=tread_all, riser_all=riser_all)

@@ -1,0 +1,134 @@
+"""Small geometric building blocks shared by the detectors: clean-up, normals, up, planes."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import open3d as o3d
+
+
+def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
+    r2 = np.einsum("ij,ij->i", points, points)
+    return points[(r2 >= min_range_m ** 2) & (r2 <= max_range_m ** 2)]
+
+
+def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+
+
+def voxel_down(points: np.ndarray, leaf_m: float) -> np.ndarray:
+    if leaf_m <= 0 or len(points) == 0:
+        return points
+    return np.asarray(to_o3d(points).voxel_down_sample(leaf_m).points)
+
+
+def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
+    """Unit normals oriented toward the sensor at the origin: every surface is seen from its front."""
+    pcd = to_o3d(points)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
+    normals = np.asarray(pcd.normals)
+    flip = np.einsum("ij,ij->i", normals, points) > 0
+    normals[flip] *= -1.0
+    return normals
+
+
+def unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+def rotation_to_up(up: np.ndarray) -> np.ndarray:
+    """Rotation R with R @ up = +z that keeps the sensor's x axis pointing forward (yaw kept)."""
+    z = unit(up)
+    x_ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = x_ref - z * (x_ref @ z)
+    x = unit(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])  # rows: the gravity frame's axes in the cloud frame
+
+
+def fibonacci_hemisphere(n: int) -> np.ndarray:
+    """n roughly uniform unit vectors with z >= 0 (axes, sign folded)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n
+    phi = np.pi * (1 + 5 ** 0.5) * i
+    rho = np.sqrt(1 - z * z)
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+
+
+@dataclass
+class AxisCandidate:
+    axis: np.ndarray  # unit, sign as voted
+    support: int  # normals within the cone
+
+
+_HEMISPHERE = fibonacci_hemisphere(1500)
+
+
+def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float = 8.0,
+                  sample: int = 4000, count: int = 3) -> list:
+    """The most populated normal directions (sign folded), strongest first, mutually >= 30 deg apart."""
+    if len(normals) == 0:
+        return []
+    if len(normals) > sample:
+        normals = normals[rng.choice(len(normals), sample, replace=False)]
+    cos_cone = np.cos(np.radians(cone_deg))
+    dots = np.abs(normals @ _HEMISPHERE.T)  # (S, D)
+    support = (dots > cos_cone).sum(axis=0)
+    order = np.argsort(-support)
+    chosen: list = []
+    for idx in order:
+        if len(chosen) == count or support[idx] < 10:
+            break
+        axis = _HEMISPHERE[idx]
+        if any(abs(axis @ c.axis) > np.cos(np.radians(30)) for c in chosen):
+            continue
+        members = normals[np.abs(normals @ axis) > cos_cone]
+        signed = members * np.sign(members @ axis)[:, None]
+        chosen.append(AxisCandidate(unit(signed.mean(axis=0)), int(support[idx])))
+    return chosen
+
+
+def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generator,
+                max_sensor_tilt_deg: float) -> np.ndarray:
+    """Up in the cloud frame from the dominant surface orientations.
+
+    Robot sensor frames (REP 103) have up near +z even when pitched on stairs, so the strongest
+    axis within `max_sensor_tilt_deg` of +z wins. Camera frames have up anywhere: then the
+    strongest axis is taken (floors and treads dominate a view of stairs), with the sign that puts
+    its surfaces below the sensor (a sensor looks down onto the floor it stands on).
+    """
+    candidates = dominant_axes(normals, rng)
+    if not candidates:
+        return np.array([0.0, 0.0, 1.0])
+    cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
+    for cand in candidates:  # strongest first
+        axis = cand.axis if cand.axis[2] >= 0 else -cand.axis
+        if axis[2] >= cos_tilt:
+            return axis
+    axis = candidates[0].axis
+    members = np.abs(normals @ axis) > np.cos(np.radians(8.0))
+    heights = points[members] @ axis
+    return axis if np.median(heights) < 0 else -axis
+
+
+def fit_plane_lsq(points: np.ndarray) -> tuple:
+    """(unit normal, d) of the least-squares plane n.p + d = 0."""
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    normal = vt[-1]
+    return normal, -float(normal @ centroid)
+
+
+def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> Optional[tuple]:
+    """open3d's RANSAC plane, seeded: (unit normal, d, inlier indices) or None."""
+    if len(points) < 3:
+        return None
+    o3d.utility.random.seed(int(seed))
+    model, inliers = to_o3d(points).segment_plane(distance_m, 3, int(iterations))
+    model = np.asarray(model, dtype=float)
+    norm = np.linalg.norm(model[:3])
+    if norm == 0 or len(inliers) < 3:
+        return None
+    return model[:3] / norm, float(model[3] / norm), np.asarray(inliers)
