@@ -143,6 +143,17 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
 
 
+def _tread_edges(s: np.ndarray, tread_j: np.ndarray, weight: np.ndarray, min_points: int = 5) -> list:
+    """(level j, nosing abscissa) of every tread level holding enough points (the floor excluded)."""
+    out = []
+    sel = (tread_j != NONE) & (weight > 0) & (tread_j != 0)
+    for j in np.unique(tread_j[sel]):
+        m = sel & (tread_j == j)
+        if m.sum() >= min_points:
+            out.append((int(j), float(np.percentile(s[m], 2))))
+    return out
+
+
 def tread_interior(s: np.ndarray, tread_j: np.ndarray, a: float, t: float, margin_m: float) -> np.ndarray:
     """Points of tread j lying clear of the risers at its two ends."""
     s_rel = s - (a + tread_j.astype(float) * t)
@@ -196,8 +207,15 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
             j0 = int(jr[0])
             new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
         else:
-            # no risers in sight (a flight seen from its top): keep the slope, scale the run
-            new_t = t * new_r / r
+            edges = _tread_edges(s, tread_j, weight)
+            if len(edges) >= 2:
+                # no risers in sight (a flight seen from its top): each tread's nosing is its
+                # edge toward the level below, the lowest abscissa of its points
+                js = np.array([j for j, _ in edges], float)
+                ss = np.array([e for _, e in edges])
+                new_t, new_a = (float(v) for v in np.polyfit(js, ss, 1))
+            else:
+                new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
         a, t, r = new_a, new_t, new_r
         if converged:

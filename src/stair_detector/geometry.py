@@ -99,10 +99,13 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     strongest axis is taken (floors and treads dominate a view of stairs), with the sign that puts
     its surfaces below the sensor (a sensor looks down onto the floor it stands on).
     """
+    cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
+    plane_up = _largest_level_plane(points, cos_tilt, int(rng.integers(0, 2**31 - 1)))
+    if plane_up is not None:
+        return plane_up
     candidates = dominant_axes(normals, rng)
     if not candidates:
         return np.array([0.0, 0.0, 1.0])
-    cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
     for cand in candidates:  # strongest first
         axis = cand.axis if cand.axis[2] >= 0 else -cand.axis
         if axis[2] >= cos_tilt:
@@ -111,6 +114,33 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     members = np.abs(normals @ axis) > np.cos(np.radians(8.0))
     heights = points[members] @ axis
     return axis if np.median(heights) < 0 else -axis
+
+
+def _largest_level_plane(points: np.ndarray, cos_tilt: float, seed: int, tries: int = 4) -> Optional[np.ndarray]:
+    """Normal of the largest plane within the tilt cone of +z (the floor, for a robot's sensor).
+
+    Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines; a
+    plane fitted to a whole floor is not.
+    """
+    rest = points
+    if len(rest) > 30000:
+        rest = rest[np.random.default_rng(seed).choice(len(rest), 30000, replace=False)]
+    for attempt in range(tries):
+        if len(rest) < 100:
+            return None
+        fit = ransac_plane(rest, 0.03, 300, seed + attempt)
+        if fit is None:
+            return None
+        normal, _, inliers = fit
+        if len(inliers) < 0.05 * len(points) * len(rest) / len(points):
+            return None
+        if abs(normal[2]) >= cos_tilt:
+            normal, _ = fit_plane_lsq(rest[inliers])
+            return normal if normal[2] > 0 else -normal
+        keep = np.ones(len(rest), bool)
+        keep[inliers] = False
+        rest = rest[keep]
+    return None
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:

@@ -89,10 +89,11 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
 
 
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
-    """(normal, d, inlier mask) of the floor in the gravity frame: the strongest level below the sensor.
+    """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
-    Heights of all points are histogrammed, not only those with clean normals: sparse lidar rings
-    on a distant floor have no reliable normal, but they all share its height.
+    Among the horizontal levels below the sensor, that is the one seen nearest to it: looking
+    out from the robot, its own floor (or landing, or step) comes into view before any other.
+    Walls fill more height bins than a small landing does, so the strongest level is no guide.
     """
     fc = config.floor
     z = g_pts[:, 2]
@@ -101,16 +102,29 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     below = z < -0.15
     if below.sum() < fc.min_points:
         return None
-    lo = z[below].min()
+    sel = below & facing_up
+    if sel.sum() < fc.min_points:
+        sel = below
+    lo = z[sel].min()
     bins = np.arange(lo, -0.15 + 0.02, 0.02)
     if len(bins) < 2:
         return None
-    # horizontal-facing points count double: a wall's ring arcs also pile up at one height
-    weights = np.where(facing_up[below], 2.0, 1.0)
-    hist, edges = np.histogram(z[below], bins=bins, weights=weights)
+    hist, edges = np.histogram(z[sel], bins=bins)
     smooth = np.convolve(hist, [0.5, 1.0, 0.5], mode="same")
-    peak = int(np.argmax(smooth))
-    level = 0.5 * (edges[peak] + edges[peak + 1])
+    is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
+    is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
+    radial = np.hypot(g_pts[:, 0], g_pts[:, 1])
+    level, best_reach = None, np.inf
+    for peak in np.nonzero(is_peak)[0]:
+        centre = 0.5 * (edges[peak] + edges[peak + 1])
+        members = sel & (np.abs(z - centre) < 0.03)
+        if members.sum() < fc.min_points:
+            continue
+        reach = float(np.percentile(radial[members], 10))
+        if reach < best_reach - 0.05:
+            level, best_reach = centre, reach
+    if level is None:
+        return None
     near = np.abs(z - level) < 0.06
     cand = np.nonzero(near & (facing_up | (np.abs(g_nrm[:, 2]) > 0.5)))[0]
     if len(cand) < fc.min_points:
@@ -321,7 +335,7 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     s_all = p[:, :2] @ d
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
-    sel &= (s_all > s_box[0] - 0.6) & (s_all < s_box[1] + 3.0)
+    sel &= (s_all > s_box[0] - 1.5) & (s_all < s_box[1] + 3.0)
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
     along = (np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5)
@@ -356,19 +370,28 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     def count(j_tread, j_riser):
         return int((tj == j_tread).sum() + (rj == j_riser).sum())
 
-    # step k going up: riser k and tread k; going down: riser 1-k and tread -k
-    up_steps = []
-    k = 1
-    while count(k, k) >= min_pts and k < 200:
-        up_steps.append(k)
-        k += 1
-    down_steps = []
-    k = 1
-    while count(-k, 1 - k) >= min_pts and k < 200:
-        down_steps.append(k)
-        k += 1
-    direction = "up" if len(up_steps) >= len(down_steps) else "down"
-    steps = up_steps if direction == "up" else down_steps
+    # step j is riser j with the level j above it; the floor (level 0) is a lattice level, so
+    # the flight is the longest run of seen steps that starts or ends beside it
+    def seen(j):
+        return int((tj == j).sum() + (rj == j).sum() + (tj == j - 1).sum() * (j - 1 == 0)) >= min_pts
+
+    runs_found = []
+    for start in (1, 0):
+        j_lo = j_hi = start
+        if not seen(start):
+            continue
+        while seen(j_hi + 1) and j_hi < 200:
+            j_hi += 1
+        while seen(j_lo - 1) and j_lo > -200:
+            j_lo -= 1
+        runs_found.append((j_lo, j_hi))
+    if not runs_found:
+        return None
+    j_lo, j_hi = max(runs_found, key=lambda run: run[1] - run[0])
+    # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
+    direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
+    # risers in the order the robot meets them
+    steps = list(range(j_lo, j_hi + 1)) if direction == "up" else list(range(j_hi, j_lo - 1, -1))
     if len(steps) < cfg.min_steps:
         return None
 
@@ -376,6 +399,8 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     interior = tread_interior(s, tj, a, t, tol_riser)
 
     def level_height(j):
+        if j == 0:
+            return 0.0, True  # the floor the heights are measured from
         m = (tj == j) & interior
         return (float(np.median(h[m])), True) if m.sum() >= 3 else (j * r, False)
 
@@ -393,22 +418,17 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     nosings = []  # (s, h, measured)
     step_members = []
     step_extent = []  # the same, with points on walls and posts, which reach the flight's edges
-    if direction == "up":
-        levels.append((0.0, True))
-        for k in steps:
-            levels.append(level_height(k))
-            pos, ok = nosing_position(k, k)
+    levels.append(level_height(steps[0] - 1 if direction == "up" else steps[0]))
+    for j in steps:
+        pos, ok = nosing_position(j, j)
+        if direction == "up":
+            levels.append(level_height(j))
             nosings.append((pos, levels[-1][0], ok))
-            step_members.append((tj == k) | (rj == k))
-            step_extent.append((fit.tread_all == k) | (fit.riser_all == k))
-    else:
-        levels.append((0.0, True))
-        for k in steps:
-            pos, ok = nosing_position(1 - k, 1 - k)
+        else:
             nosings.append((pos, levels[-1][0], ok))
-            levels.append(level_height(-k))
-            step_members.append((tj == -k) | (rj == 1 - k))
-            step_extent.append((fit.tread_all == -k) | (fit.riser_all == 1 - k))
+            levels.append(level_height(j - 1))
+        step_members.append((tj == j) | (rj == j))
+        step_extent.append((fit.tread_all == j) | (fit.riser_all == j))
     rises = [abs(levels[i + 1][0] - levels[i][0]) for i in range(len(steps))]
     runs = [abs(nosings[i + 1][0] - nosings[i][0]) for i in range(len(steps) - 1)]
 
