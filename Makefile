@@ -8,7 +8,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PACKAGES := ros-core python3-rospy python3-rosbag python3-rostest python3-roslaunch \
 	python3-rosnode python3-rostopic python3-sensor-msgs python3-std-msgs python3-std-srvs \
 	python3-geometry-msgs python3-visualization-msgs python3-diagnostic-msgs python3-tf2-ros \
-	python3-catkin-pkg catkin rosbash libusb-1.0-0 libgomp1 python3-venv
+	python3-catkin-pkg catkin librostest-dev rosbash libusb-1.0-0 libgomp1 python3-venv
 
 .PHONY: setup test demo bench clean
 

@@ -1,0 +1,602 @@
+"""Offline analysis of a bag: every cloud through `detect()`, results to files, a report.
+
+`analyze_bag(bag, out_dir)` writes into `out_dir`:
+
+- `frames.jsonl`: one JSON object per frame, the detection contract `DetectionResult.to_dict()`
+  plus `frame_index` (the message's position on its topic in the bag) and `bag_time`; a frame whose
+  cloud cannot be decoded or analysed gets `{"frame_index", "stamp", ..., "error": "..."}`. Lines
+  are written and flushed one by one, so an interrupted or crashed run leaves a valid file.
+- `frames.csv`: one row per frame and staircase with the scalar parameters (and the track id).
+- `summary.json`: the staircases tracked over the frames (median and spread of each parameter,
+  the frames each was seen in), counts, throughput, the configuration, the truth when the bag has
+  a `<bag>.truth.json` beside it.
+- `report.png`: see `stair_detector.io.report`.
+
+Frames go through a process pool with `jobs > 1` ('forkserver' or 'spawn': open3d and fork do not
+mix); results are written in bag order.
+"""
+from __future__ import annotations
+
+import csv
+import heapq
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Optional
+
+import numpy as np
+
+from stair_detector import detect as detect_module
+from stair_detector.config import Config
+from stair_detector.errors import StairDetectorError
+from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, BagError, BagReader, ResultBagWriter, pick_cloud_topic
+
+log = logging.getLogger(__name__)
+
+OUTPUT_FILES = ("frames.jsonl", "frames.csv", "summary.json", "report.png")
+# Scalar staircase parameters summarised over the frames (median, spread) and written to the CSV.
+PARAMETERS = ("steps", "rise_m", "run_m", "width_m", "slope_deg", "height_m", "left_edge_distance_m",
+              "right_edge_distance_m", "railing_height_m", "confidence")
+CSV_COLUMNS = ("frame_index", "stamp", "points_in", "runtime_ms", "error", "staircase", "track", "direction",
+               *PARAMETERS, "railing_left", "railing_right", "nosing_x", "nosing_y", "nosing_z")
+# How many of the most confident frames keep their full result (points) for the report.
+_KEEP_BEST = 6
+
+
+@dataclass
+class FrameTask:
+    index: int  # position on the topic in the bag
+    time_ns: int  # bag time
+    msgtype: str
+    raw: Optional[bytes] = None  # a serialized PointCloud2, decoded in the worker
+    xyz: Optional[np.ndarray] = None  # an assembled cloud (LaserScan topics)
+    frame_id: Optional[str] = None
+    stamp_ns: Optional[int] = None
+
+
+@dataclass
+class FrameOutcome:
+    index: int
+    time_ns: int
+    record: dict  # the frames.jsonl object
+    result: object = None  # DetectionResult, or None for a frame with an error
+    frame_id: str = ""
+    stamp_ns: int = 0
+
+
+@dataclass
+class AnalysisSummary:
+    bag: str
+    topic: str
+    msgtype: str
+    out_dir: Path
+    frames: int = 0  # frames written to frames.jsonl
+    frames_failed: int = 0  # of which with an "error"
+    frames_with_staircase: int = 0
+    staircases: list = field(default_factory=list)  # tracks, the most often seen first
+    elapsed_s: float = 0.0
+    frames_per_s: float = 0.0
+    detect_ms_median: Optional[float] = None
+    files: dict = field(default_factory=dict)  # name -> path written
+    result_bag: Optional[str] = None
+    damage: Optional[str] = None  # why reading stopped early (a damaged bag)
+    interrupted: bool = False
+    truth: Optional[dict] = None  # the static staircase truth of a simulated recording
+    up: Optional[list] = None
+    method: str = "default"
+
+    @property
+    def staircase(self) -> Optional[dict]:
+        """The staircase seen in the most frames, or None."""
+        return self.staircases[0] if self.staircases else None
+
+    def to_dict(self) -> dict:
+        return {
+            "source": self.bag, "topic": self.topic, "msgtype": self.msgtype, "method": self.method,
+            "up": self.up,
+            "frames": {"processed": self.frames, "with_error": self.frames_failed,
+                       "with_staircase": self.frames_with_staircase},
+            "complete": not (self.damage or self.interrupted), "damage": self.damage,
+            "interrupted": self.interrupted,
+            "staircase": self.staircase, "staircases": self.staircases,
+            "truth": self.truth,
+            "throughput": {"elapsed_s": round(self.elapsed_s, 3), "frames_per_s": round(self.frames_per_s, 2),
+                           "detect_ms_median": self.detect_ms_median},
+            "files": self.files, "result_bag": self.result_bag,
+        }
+
+
+# ------------------------------------------------------------------------------------ per frame
+
+_WORKER: dict = {}
+
+
+def _init_worker(config: Config, gravity, single_thread: bool) -> None:
+    import signal
+    if single_thread:  # one process per core: keep open3d's OpenMP from oversubscribing
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
+    _WORKER["config"] = config
+    _WORKER["gravity"] = gravity
+
+
+def _stamp_s(stamp_ns: int) -> float:
+    return round(stamp_ns / 1e9, 6)
+
+
+def process_frame(task: FrameTask, source: str) -> FrameOutcome:
+    """Decode and detect one frame; a bad cloud becomes a record with an "error"."""
+    config, gravity = _WORKER.get("config") or Config(), _WORKER.get("gravity")
+    frame_id, stamp_ns = task.frame_id or "", task.stamp_ns or task.time_ns
+    try:
+        if task.raw is not None:
+            from stair_detector.io.bags import deserialize
+            from stair_detector.io.pointcloud2 import decode
+            msg = deserialize(task.raw, task.msgtype)
+            frame_id = str(msg.header.frame_id)
+            header_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            stamp_ns = header_ns or task.time_ns  # an unstamped cloud gets its bag time
+            xyz = decode(msg, fields=()).xyz
+        else:
+            xyz = task.xyz
+        result = detect_module.detect(xyz, config, gravity)
+    except StairDetectorError as exc:
+        record = {"source": source, "frame_id": frame_id or None, "stamp": _stamp_s(stamp_ns),
+                  "frame_index": task.index, "bag_time": _stamp_s(task.time_ns), "error": str(exc)}
+        return FrameOutcome(task.index, task.time_ns, record, None, frame_id, stamp_ns)
+    record = result.to_dict(source=source, frame_id=frame_id, stamp=_stamp_s(stamp_ns))
+    record["frame_index"] = task.index
+    record["bag_time"] = _stamp_s(task.time_ns)
+    return FrameOutcome(task.index, task.time_ns, record, result, frame_id, stamp_ns)
+
+
+def _run_serial(tasks: Iterator[FrameTask], source: str) -> Iterator[FrameOutcome]:
+    for task in tasks:
+        yield process_frame(task, source)
+
+
+def _mp_context():
+    import multiprocessing
+    methods = multiprocessing.get_all_start_methods()
+    # forkserver does not re-run `python -m stair_detector`'s __main__ in the workers; spawn would.
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _run_parallel(tasks: Iterator[FrameTask], source: str, jobs: int, config: Config,
+                  gravity) -> Iterator[FrameOutcome]:
+    """Frames over `jobs` processes, results in task order, at most 2 * jobs frames in flight."""
+    from concurrent.futures import ProcessPoolExecutor
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(), initializer=_init_worker,
+                               initargs=(config, gravity, True))
+    pending: deque = deque()
+    clean = False
+    damage = None
+    tasks = iter(tasks)
+    try:
+        while True:
+            try:
+                task = next(tasks)
+            except StopIteration:
+                break
+            except BagError as exc:  # damaged bag: the frames already read still count
+                damage = exc
+                break
+            pending.append(pool.submit(process_frame, task, source))
+            while len(pending) >= 2 * jobs:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+        clean = True
+    finally:
+        # On an interrupt, damage or error: drop what is queued, let running frames end on their own.
+        pool.shutdown(wait=clean, cancel_futures=not clean)
+    if damage is not None:
+        raise damage
+
+
+# ------------------------------------------------------------------------------------ tracking
+
+def _nosing_centre(s: dict) -> Optional[np.ndarray]:
+    left, right = s.get("first_nosing_left"), s.get("first_nosing_right")
+    if left is None or right is None:
+        return None
+    return (np.asarray(left, float) + np.asarray(right, float)) / 2.0
+
+
+def _unit(v) -> Optional[np.ndarray]:
+    if v is None:
+        return None
+    a = np.asarray(v, float)
+    n = np.linalg.norm(a)
+    return a / n if n > 1e-9 else None
+
+
+class _Track:
+    def __init__(self, track_id: int):
+        self.id = track_id
+        self.obs: list = []  # (record, staircase index, staircase dict)
+
+    def median(self, key: str) -> float:
+        values = [s[key] for _, _, s in self.obs if s.get(key) is not None]
+        return float(np.median(values)) if values else float("nan")
+
+    def cost(self, s: dict, stamp: float) -> Optional[float]:
+        """How well staircase `s` continues this track (lower is better), None when it cannot."""
+        last_rec, _, last = self.obs[-1]
+        if s.get("direction") != last.get("direction"):
+            return None
+        d_rise = abs(s["rise_m"] - self.median("rise_m"))
+        d_run = abs(s["run_m"] - self.median("run_m"))
+        width = self.median("width_m")
+        w_gate = max(0.3, 0.35 * width)
+        d_width = abs(s["width_m"] - width)
+        if d_rise > 0.04 or d_run > 0.08 or d_width > w_gate:
+            return None
+        cost = d_rise / 0.04 + d_run / 0.08 + d_width / w_gate
+        a, b = _unit(s.get("climb_direction")), _unit(last.get("climb_direction"))
+        if a is not None and b is not None:
+            angle = math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
+            if angle > 35.0:
+                return None
+            cost += angle / 35.0
+        p, q = _nosing_centre(s), _nosing_centre(last)
+        if p is not None and q is not None:
+            # The robot moves: the nosing may shift by what it drives in the time between (up to
+            # 2 m/s), plus a run or two when the first visible step changes.
+            dt = abs(stamp - (last_rec.get("stamp") or stamp))
+            gate = 0.5 + 2.0 * min(dt, 30.0) + 2.0 * max(s["run_m"], 0.0)
+            dist = float(np.linalg.norm(p - q))
+            if dist > gate:
+                return None
+            cost += dist / gate
+        return cost
+
+
+def _stats(values: list) -> Optional[dict]:
+    if not values:
+        return None
+    a = np.asarray(values, float)
+    q25, q50, q75 = np.percentile(a, [25, 50, 75])
+    return {"median": round(float(q50), 4), "iqr": round(float(q75 - q25), 4), "std": round(float(a.std()), 4),
+            "min": round(float(a.min()), 4), "max": round(float(a.max()), 4), "n": int(a.size)}
+
+
+def track_staircases(records: list) -> tuple:
+    """Associate the staircases of the frames (frames.jsonl objects, in order) into tracks.
+
+    The robot moves, so positions change from frame to frame: a staircase continues a track when it
+    has the same direction, a rise, run and width like the track's medians, a similar climb
+    direction and a first nosing within reach of the last one seen. Greedy, best pairs first.
+    Returns (tracks as dicts with the median and spread of every parameter, the most often seen
+    first; {(frame_index, staircase index): track id}).
+    """
+    tracks: list = []
+    for rec in records:
+        found = rec.get("staircases") or []
+        if rec.get("error") or not found:
+            continue
+        stamp = rec.get("stamp") or 0.0
+        pairs = []
+        for k, s in enumerate(found):
+            for t in tracks:
+                c = t.cost(s, stamp)
+                if c is not None:
+                    pairs.append((c, k, t.id))
+        pairs.sort()
+        used_s, used_t = set(), set()
+        by_id = {t.id: t for t in tracks}
+        for _, k, tid in pairs:
+            if k in used_s or tid in used_t:
+                continue
+            by_id[tid].obs.append((rec, k, found[k]))
+            used_s.add(k)
+            used_t.add(tid)
+        for k, s in enumerate(found):
+            if k not in used_s:
+                t = _Track(len(tracks))
+                t.obs.append((rec, k, s))
+                tracks.append(t)
+    assignment = {}
+    out = []
+    for t in tracks:
+        for rec, k, _ in t.obs:
+            assignment[(rec["frame_index"], k)] = t.id
+        stairs = [s for _, _, s in t.obs]
+        params = {}
+        for key in PARAMETERS:
+            params[key] = _stats([s[key] for s in stairs if s.get(key) is not None])
+        best_rec, _, best = max(t.obs, key=lambda o: (o[2].get("confidence") or 0.0, o[2].get("steps") or 0))
+        out.append({
+            "id": t.id,
+            "direction": stairs[0].get("direction"),
+            "frames_seen": len(t.obs),
+            "frame_indices": [rec["frame_index"] for rec, _, _ in t.obs],
+            "first_stamp": t.obs[0][0].get("stamp"),
+            "last_stamp": t.obs[-1][0].get("stamp"),
+            "best_frame_index": best_rec["frame_index"],
+            "parameters": params,
+            "railing_left_fraction": round(float(np.mean([bool(s.get("railing_left")) for s in stairs])), 3),
+            "railing_right_fraction": round(float(np.mean([bool(s.get("railing_right")) for s in stairs])), 3),
+            "series": [{"frame_index": rec["frame_index"], "stamp": rec.get("stamp"),
+                        **{key: s.get(key) for key in PARAMETERS}} for rec, _, s in t.obs],
+        })
+    out.sort(key=lambda d: (-d["frames_seen"], -(d["parameters"]["confidence"] or {}).get("median", 0.0), d["id"]))
+    return out, assignment
+
+
+# ------------------------------------------------------------------------------------ outputs
+
+def _csv_rows(records: list, assignment: dict) -> Iterator[dict]:
+    for rec in records:
+        base = {"frame_index": rec.get("frame_index"), "stamp": rec.get("stamp"),
+                "points_in": rec.get("points_in"), "runtime_ms": rec.get("runtime_ms"),
+                "error": rec.get("error", "")}
+        found = rec.get("staircases") or []
+        if not found:
+            yield base
+            continue
+        for k, s in enumerate(found):
+            row = dict(base, staircase=k, track=assignment.get((rec.get("frame_index"), k), ""))
+            row["direction"] = s.get("direction")
+            for key in PARAMETERS + ("railing_left", "railing_right"):
+                row[key] = s.get(key)
+            c = _nosing_centre(s)
+            if c is not None:
+                row["nosing_x"], row["nosing_y"], row["nosing_z"] = (round(float(v), 4) for v in c)
+            yield row
+
+
+def write_csv(path: Path, records: list, assignment: dict) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, restval="", extrasaction="ignore")
+        writer.writeheader()
+        for row in _csv_rows(records, assignment):
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=2)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def truth_path(bag_path) -> Path:
+    return Path(str(bag_path) + ".truth.json")
+
+
+def load_truth(bag_path) -> Optional[dict]:
+    """The `<bag>.truth.json` written beside a simulated recording, or None."""
+    path = truth_path(bag_path)
+    if not path.is_file():
+        return None
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError) as exc:
+        log.warning("%s: ignored, not readable JSON (%s)", path, exc)
+        return None
+
+
+def truth_staircase(truth: Optional[dict]) -> Optional[dict]:
+    """The static staircase parameters of a truth file: {rise_m, run_m, width_m, ...} or None."""
+    if not truth:
+        return None
+    for key in ("staircase", "stairs", "truth"):
+        value = truth.get(key)
+        if isinstance(value, dict):
+            if isinstance(value.get("staircases"), list) and value["staircases"]:
+                return value["staircases"][0]
+            return value
+    return None
+
+
+# ------------------------------------------------------------------------------------ frames in
+
+def _cloud_tasks(bag: BagReader, topic: str, msgtype: str, every: int, start_s, end_s) -> Iterator[FrameTask]:
+    for m in bag.messages(topic, start_s=start_s, end_s=end_s, every=every):
+        yield FrameTask(m.index, m.time_ns, msgtype, raw=m.raw)
+
+
+def _scan_tasks(bag: BagReader, topic: str, every: int, start_s, end_s) -> Iterator[FrameTask]:
+    """Assembled clouds of a tilting laser (LaserScan + /tf), from stair_detector.io.scan_source."""
+    try:
+        from stair_detector.io import scan_source
+    except ImportError as exc:
+        raise BagError(f"{bag.name}: {topic} is a {LASERSCAN} topic, but the tilting-laser assembler "
+                       f"(stair_detector.io.scan_source) is not available ({exc})") from None
+    for k, cloud in enumerate(scan_source.iter_assembled_clouds(bag.path, topic, start_s=start_s, end_s=end_s)):
+        if k % every:
+            continue
+        xyz, frame_id, stamp_ns, time_ns = _assembled_parts(cloud)
+        yield FrameTask(k, time_ns, LASERSCAN, xyz=xyz, frame_id=frame_id, stamp_ns=stamp_ns)
+
+
+def _assembled_parts(cloud) -> tuple:
+    """(xyz, frame_id, stamp_ns, bag time ns) of what the assembler yields."""
+    xyz = getattr(cloud, "xyz", None)
+    if xyz is None:
+        xyz = getattr(cloud, "points")
+    frame_id = str(getattr(cloud, "frame_id", "") or "")
+    stamp = getattr(cloud, "stamp_ns", None)
+    if stamp is None:
+        stamp_s = getattr(cloud, "stamp", None)
+        if stamp_s is None:
+            stamp_s = getattr(cloud, "stamp_s", 0.0)
+        stamp = int(round(float(stamp_s) * 1e9))
+    time_ns = getattr(cloud, "time_ns", None)
+    return np.asarray(xyz, dtype=np.float64), frame_id, int(stamp), int(time_ns if time_ns is not None else stamp)
+
+
+# ------------------------------------------------------------------------------------ main entry
+
+def _clear_outputs(out_dir: Path) -> None:
+    for name in OUTPUT_FILES:
+        path = out_dir / name
+        if path.exists():
+            path.unlink()
+
+
+def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Optional[Config] = None,
+                up=None, every: int = 1, start_s: Optional[float] = None, end_s: Optional[float] = None,
+                jobs: int = 1, progress: bool = True, write_bag=None, report: bool = True) -> AnalysisSummary:
+    """Analyse every `every`-th cloud of `topic` (default: the only PointCloud2 topic) of a ROS 1
+    bag in the window [start_s, end_s] seconds from its start, and write the outputs into `out_dir`
+    (default `out/<bag name>/`).
+
+    up: the up vector in the cloud frame (gravity = -up is given to `detect`); None: estimated.
+    write_bag: also write a result bag (floor, stairs, JSON per frame) there.
+    Raises BagError for a bag that cannot be read at all; for a damaged bag, after writing the
+    outputs of the frames before the damage (`BagError.summary` holds them).
+    KeyboardInterrupt is re-raised after frames.jsonl, frames.csv and summary.json are written.
+    """
+    config = config or Config()
+    if every < 1:
+        raise BagError(f"every must be at least 1, got {every}")
+    if jobs < 1:
+        raise BagError(f"jobs must be at least 1, got {jobs}")
+    bag_path = Path(bag_path)
+    source = str(bag_path)
+    gravity = None
+    if up is not None:
+        u = np.asarray(up, dtype=float)
+        if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
+            raise BagError(f"up must be a non-zero X,Y,Z vector, got {up!r}")
+        gravity = -u / np.linalg.norm(u)
+    with BagReader(bag_path) as bag:
+        info = pick_cloud_topic(bag, topic)
+        out_dir = Path(out_dir) if out_dir is not None else Path("out") / bag_path.stem
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"{out_dir}: cannot create the output directory ({exc.strerror or exc})") from None
+        _clear_outputs(out_dir)
+        summary = AnalysisSummary(bag=source, topic=info.name, msgtype=info.msgtype, out_dir=out_dir,
+                                  truth=truth_staircase(load_truth(bag_path)), method=config.method,
+                                  up=None if gravity is None else [round(float(v), 4) for v in -gravity])
+        if info.msgtype == POINTCLOUD2:
+            total = bag.count([info.name], start_s, end_s, every)
+            tasks = _cloud_tasks(bag, info.name, info.msgtype, every, start_s, end_s)
+        else:
+            total = None
+            tasks = _scan_tasks(bag, info.name, every, start_s, end_s)
+        _run(summary, tasks, source, total, config, gravity, jobs, progress, write_bag, report, bag_path)
+    return summary
+
+
+def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gravity, jobs: int,
+         progress: bool, write_bag, report: bool, bag_path: Path) -> None:
+    from tqdm import tqdm
+
+    out_dir = summary.out_dir
+    jsonl_path = out_dir / "frames.jsonl"
+    records: list = []
+    best: list = []  # heap of (confidence, -frame_index, frame_index, outcome): the most confident frames
+    detect_ms: list = []
+    interrupted = False
+    result_bag = ResultBagWriter(write_bag) if write_bag else None
+    if jobs == 1:
+        _init_worker(config, gravity, False)
+        outcomes = _run_serial(tasks, source)
+    else:
+        outcomes = _run_parallel(tasks, source, jobs, config, gravity)
+    bar = tqdm(total=total, unit="frame", desc=Path(source).name, file=sys.stderr, disable=not progress,
+               dynamic_ncols=True, leave=False)
+    start = time.perf_counter()
+    try:
+        with open(jsonl_path, "w", encoding="utf-8") as fh:
+            try:
+                for outcome in outcomes:
+                    rec = outcome.record
+                    fh.write(json.dumps(rec) + "\n")
+                    fh.flush()  # line by line: an interrupted run leaves whole lines only
+                    records.append(rec)
+                    if rec.get("error"):
+                        summary.frames_failed += 1
+                    else:
+                        detect_ms.append(rec.get("runtime_ms") or 0.0)
+                        if rec.get("staircases"):
+                            summary.frames_with_staircase += 1
+                            conf = max((s.get("confidence") or 0.0) for s in rec["staircases"])
+                            item = (conf, -outcome.index, outcome.index, outcome)
+                            if len(best) < _KEEP_BEST:
+                                heapq.heappush(best, item)
+                            else:
+                                heapq.heappushpop(best, item)
+                    if result_bag is not None:
+                        _write_result_frame(result_bag, outcome)
+                    bar.update(1)
+            except KeyboardInterrupt:
+                interrupted = True
+            except BagError as exc:
+                summary.damage = str(exc)
+    finally:
+        outcomes.close()  # stops the pool now, also when the loop above ended by an exception
+        bar.close()
+        if result_bag is not None:
+            result_bag.close()
+            summary.result_bag = str(result_bag.path)
+    summary.elapsed_s = time.perf_counter() - start
+    summary.frames = len(records)
+    summary.frames_per_s = summary.frames / summary.elapsed_s if summary.elapsed_s > 0 else 0.0
+    summary.detect_ms_median = round(float(np.median(detect_ms)), 2) if detect_ms else None
+    summary.interrupted = interrupted
+    summary.files["frames.jsonl"] = str(jsonl_path)
+
+    tracks, assignment = track_staircases(records)
+    summary.staircases = tracks
+    write_csv(out_dir / "frames.csv", records, assignment)
+    summary.files["frames.csv"] = str(out_dir / "frames.csv")
+    if report and not interrupted:  # an interrupted run ends fast: no plot
+        from stair_detector.io.report import write_report
+        best_outcome = _pick_best(best, tracks)
+        write_report(out_dir / "report.png", records, tracks,
+                     best_result=None if best_outcome is None else best_outcome.result,
+                     best_record=None if best_outcome is None else best_outcome.record,
+                     truth=summary.truth, title=f"{Path(source).name}  {summary.topic}")
+        summary.files["report.png"] = str(out_dir / "report.png")
+    summary.files["summary.json"] = str(out_dir / "summary.json")
+    data = summary.to_dict()
+    data["config"] = config.to_dict()
+    _write_json(out_dir / "summary.json", data)
+    if interrupted:
+        raise KeyboardInterrupt
+    if summary.damage:
+        raise BagError(f"{summary.damage}; the results of those {summary.frames} frames are in {out_dir}",
+                       summary=summary)
+
+
+def _pick_best(best: list, tracks: list) -> Optional[FrameOutcome]:
+    """The kept frame where the main track's staircase is most confident, else the most confident."""
+    if not best:
+        return None
+    kept = {item[2]: item[3] for item in best}
+    if tracks:
+        for frame_index in sorted(tracks[0]["frame_indices"], key=lambda i: -_conf_of(kept.get(i))):
+            if frame_index in kept:
+                return kept[frame_index]
+    return max(best)[3]
+
+
+def _conf_of(outcome: Optional[FrameOutcome]) -> float:
+    if outcome is None or not outcome.record.get("staircases"):
+        return -1.0
+    return max((s.get("confidence") or 0.0) for s in outcome.record["staircases"])
+
+
+def _write_result_frame(writer: ResultBagWriter, outcome: FrameOutcome) -> None:
+    result = outcome.result
+    floor_xyz = stairs_xyz = None
+    if result is not None:
+        floor_xyz = result.floor.points if result.floor is not None else np.empty((0, 3))
+        parts = [s.points for s in result.staircases if len(s.points)]
+        stairs_xyz = np.concatenate(parts, axis=0) if parts else np.empty((0, 3))
+    writer.write(outcome.time_ns, outcome.frame_id, outcome.stamp_ns, floor_xyz, stairs_xyz,
+                 json.dumps(outcome.record))

@@ -1,0 +1,123 @@
+"""Accuracy of the default detector on generated scenes with known geometry (seeded)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stair_detector.config import Config, config_from_dict
+from stair_detector.detect import DetectionError, detect
+from stair_detector.simulate import random_scene, simulate
+
+# Looser than the benchmark's targets (bench/bench_detect.py), so that a regression fails CI.
+TOL = {"rise_m": 0.012, "run_m": 0.025, "width_m": 0.07, "slope_deg": 2.0}
+
+
+def _best(result):
+    assert result.staircases, "no staircase found"
+    return result.staircases[0]
+
+
+def _check(stair, truth, steps_slack=1):
+    assert stair.direction == truth.direction
+    for key, tol in TOL.items():
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= tol, (key, getattr(stair, key), getattr(truth, key))
+    assert abs(stair.steps - truth.steps_visible) <= steps_slack
+    assert len(stair.step_rises_m) == stair.steps and len(stair.step_runs_m) == stair.steps - 1
+    assert np.allclose(np.linalg.norm(stair.climb_direction), 1.0)
+    # the climb direction points up the flight: the way the truth's does
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(5))
+    assert 0.0 <= stair.confidence <= 1.0
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_ascending_hdl32e(seed):
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e")
+    stair = _best(detect(frame.points, Config()))
+    _check(stair, frame.truth)
+    # first nosing end points: within a few centimetres of the truth (left = +y side)
+    left, right = np.array(stair.first_nosing_left), np.array(stair.first_nosing_right)
+    t_left, t_right = np.array(frame.truth.first_nosing_left), np.array(frame.truth.first_nosing_right)
+    assert np.linalg.norm(left - t_left) < 0.12 and np.linalg.norm(right - t_right) < 0.12
+    assert stair.left_edge_distance_m == pytest.approx(np.linalg.norm(left))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_ascending_tilting_urg(seed):
+    frame = simulate(random_scene("ascending", seed, "urg04lx"), "urg04lx")
+    _check(_best(detect(frame.points, Config())), frame.truth)
+
+
+@pytest.mark.parametrize("kind,seed", [(k, s) for k in ("ramp", "room") for s in range(4)])
+def test_stair_free_scenes_are_rejected(kind, seed):
+    frame = simulate(random_scene(kind, seed, "hdl32e"), "hdl32e")
+    assert not frame.truth.is_staircase
+    result = detect(frame.points, Config())
+    assert result.staircases == []
+    assert result.floor is not None  # the floor is still reported
+
+
+def test_known_gravity_gives_the_same_flight():
+    frame = simulate(random_scene("ascending", 4, "hdl32e"), "hdl32e")
+    stair = _best(detect(frame.points, Config(), gravity=-np.asarray(frame.truth.up)))
+    _check(stair, frame.truth)
+
+
+def test_floor_plane_matches_truth():
+    frame = simulate(random_scene("ascending", 2, "hdl32e"), "hdl32e")
+    result = detect(frame.points, Config())
+    plane = np.array(result.floor.plane)
+    truth = np.array(frame.truth.floor_plane)
+    assert np.degrees(np.arccos(np.clip(plane[:3] @ truth[:3], -1, 1))) < 1.0
+    assert plane[3] == pytest.approx(truth[3], abs=0.03)
+    # floor points really lie on it
+    assert np.abs(result.floor.points @ plane[:3] + plane[3]).max() < 0.05
+
+
+def test_stair_points_carry_step_indices():
+    frame = simulate(random_scene("ascending", 0, "hdl32e"), "hdl32e")
+    stair = _best(detect(frame.points, Config()))
+    assert len(stair.points) == len(stair.step_index) > 0
+    assert set(np.unique(stair.step_index)) <= set(range(1, stair.steps + 1))
+
+
+def test_deterministic():
+    frame = simulate(random_scene("ascending", 3, "hdl32e"), "hdl32e")
+    a = detect(frame.points, Config()).to_dict()
+    b = detect(frame.points, Config()).to_dict()
+    a.pop("runtime_ms"), b.pop("runtime_ms")
+    assert a == b
+
+
+def test_min_steps_rejects_short_flights():
+    frame = simulate(random_scene("ascending", 2, "hdl32e"), "hdl32e")  # 3 steps
+    assert detect(frame.points, Config()).staircases
+    strict = config_from_dict({"stairs": {"min_steps": 5}})
+    assert detect(frame.points, strict).staircases == []
+
+
+@pytest.mark.parametrize("points,message", [
+    (np.empty((0, 3)), "0 finite points"),
+    (np.full((500, 3), np.nan), "0 finite points"),
+    (np.zeros((10, 3)), "fewer than min_points"),
+    (np.zeros((500, 2)), "(N, 3)"),
+])
+def test_bad_clouds_raise_detection_error(points, message):
+    with pytest.raises(DetectionError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        detect(points, Config())
+
+
+def test_bad_gravity_is_refused():
+    with pytest.raises(DetectionError, match="gravity"):
+        detect(np.random.default_rng(0).normal(size=(500, 3)), Config(), gravity=[0, 0, 0])
+
+
+def test_result_contract_keys():
+    frame = simulate(random_scene("ascending", 1, "hdl32e"), "hdl32e")
+    out = detect(frame.points, Config()).to_dict(source="x.pcd", frame_id="velodyne", stamp=1.5)
+    assert {"source", "frame_id", "stamp", "points_in", "runtime_ms", "floor", "staircases"} <= set(out)
+    stair = out["staircases"][0]
+    for key in ("direction", "steps", "rise_m", "run_m", "width_m", "slope_deg", "height_m", "step_rises_m",
+                "step_runs_m", "first_nosing_left", "first_nosing_right", "left_edge_distance_m",
+                "right_edge_distance_m", "railing_left", "railing_right", "railing_height_m", "plane",
+                "climb_direction", "confidence"):
+        assert key in stair

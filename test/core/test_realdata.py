@@ -1,0 +1,48 @@
+"""What the detector makes of real recorded clouds (../shared/realdata, see its README).
+
+The negatives must yield no staircase. The positives are real stairs the detector does not yet
+measure: they are strict xfails, so the day it finds them this file says so and must be updated.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stair_detector.config import Config
+from stair_detector.detect import detect
+from stair_detector.io.files import read_cloud
+
+
+def _detect(realdata, name, up=None):
+    cloud = read_cloud(str(realdata / name))
+    gravity = None if up is None else -np.asarray(up, float) / np.linalg.norm(up)
+    return detect(cloud.xyz, Config(), gravity=gravity)
+
+
+@pytest.mark.parametrize("name", ["terrain-understanding/curb_w_grass.npy", "plane_seg/tilted-steps.pcd"])
+def test_negatives_yield_no_staircase(realdata, name):
+    assert _detect(realdata, name).staircases == []
+
+
+def test_kinect_frame_up_is_estimated(realdata):
+    # up is about -x in this camera frame (README); the estimate must find that axis
+    result = _detect(realdata, "stair-perception/0000_cloud.pcd")
+    assert np.dot(result.up, [-1.0, 0.0, 0.0]) > np.cos(np.radians(10))
+
+
+@pytest.mark.xfail(strict=True, reason="open: the Kinect stair mock-up (rise 0.10, run 0.28) is not found yet")
+def test_kinect_stairs(realdata):
+    stair = _detect(realdata, "stair-perception/0000_cloud.pcd", up=(-1, 0, 0)).staircases[0]
+    assert stair.rise_m == pytest.approx(0.10, abs=0.02) and stair.run_m == pytest.approx(0.285, abs=0.03)
+
+
+@pytest.mark.xfail(strict=True, reason="open: two treads of the Xtion view give rise 0.13, truth about 0.163")
+def test_xtion_stairs(realdata):
+    stair = _detect(realdata, "stair_perception/1347691665.301914845.pcd", up=(0.03, -0.6, -0.8)).staircases[0]
+    assert stair.rise_m == pytest.approx(0.163, abs=0.02) and stair.run_m == pytest.approx(0.30, abs=0.03)
+
+
+@pytest.mark.xfail(strict=True, reason="open: the 0.2 m strip of open-riser grate stairs is not found yet")
+def test_grate_stairs(realdata):
+    stair = _detect(realdata, "terrain-understanding/grid_stairs.npy").staircases[0]
+    assert 0.16 <= stair.rise_m <= 0.20 and stair.run_m == pytest.approx(0.27, abs=0.03)
