@@ -53,15 +53,23 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
     """
     if weight.sum() <= 0:
         return None
-    angles = np.radians(np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 0.5))
     window = cfg.rise_max_m + 0.02
+    angles = np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 0.5)
+    best = _best_band(s, h, weight, np.tan(np.radians(angles)), window)
+    if best is None:
+        return None
+    _, tan_a, c0, thickness = best
+    return tan_a, c0, thickness
+
+
+def _best_band(s, h, weight, tans, window):
     best = None
-    for tan_a in np.tan(angles):
+    k = int(window / 0.01)
+    for tan_a in tans:
         c = h - s * tan_a
-        lo, hi = c.min(), c.max()
-        nbins = max(int((hi - lo) / 0.01) + 1, 1)
-        hist = np.bincount(((c - lo) / 0.01).astype(int), weights=weight, minlength=nbins)
-        k = int(window / 0.01)
+        lo = c.min()
+        bins = ((c - lo) / 0.01).astype(np.int64)
+        hist = np.bincount(bins, weights=weight)
         csum = np.concatenate([[0.0], np.cumsum(hist)])
         if len(hist) <= k:
             inside, start = csum[-1], 0
@@ -69,18 +77,19 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
             sums = csum[k:] - csum[:-k]
             start = int(np.argmax(sums))
             inside = sums[start]
-        sel = (c >= lo + start * 0.01) & (c < lo + (start + k) * 0.01)
-        if sel.sum() < 3:
+        # the band's thickness from the histogram itself: 3 % and 97 % of the weight in the window
+        window_hist = hist[start:start + k]
+        cdf = np.cumsum(window_hist)
+        if cdf[-1] <= 0:
             continue
-        c_sel, w_sel = c[sel], weight[sel]
-        q_lo, q_hi = _weighted_quantiles(c_sel, w_sel, (0.03, 0.97))
-        key = (inside, -(q_hi - q_lo))
+        q_lo = np.searchsorted(cdf, 0.03 * cdf[-1])
+        q_hi = np.searchsorted(cdf, 0.97 * cdf[-1])
+        thickness = (q_hi - q_lo + 1) * 0.01
+        c0 = lo + (start + q_hi + 1) * 0.01
+        key = (inside, -thickness)
         if best is None or key[0] > best[0][0] * 1.02 or (key[0] >= best[0][0] * 0.98 and key[1] > best[0][1]):
-            best = (key, tan_a, q_hi, q_hi - q_lo)
-    if best is None:
-        return None
-    _, tan_a, c0, thickness = best
-    return tan_a, c0, thickness
+            best = (key, tan_a, c0, thickness)
+    return best
 
 
 def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, qs) -> list:
@@ -122,18 +131,37 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     t = r / tan_a
     # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
     a = -c0 / tan_a
+    starts = [(r_try / tan_a, r_try) for r_try in _rise_candidates(h, weight, r, cfg)]
+    starts += [(t_try, t_try * tan_a) for t_try in _run_candidates(s, weight, cfg)]
     best = None
-    for r_try in _rise_candidates(h, weight, r, cfg):
-        fit = _refine(s, h, weight, a, r_try / tan_a, r_try, cfg, tol_tread, tol_riser)
+    for t_try, r_try in starts:
+        fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser)
         if fit is not None and (best is None or fit.score > best.score):
             best = fit
     return best
+
+
+def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> list:
+    """Runs at which the profile's abscissae repeat: risers stack at one abscissa each, one run apart."""
+    runs = np.arange(cfg.run_min_m, cfg.run_max_m + 1e-9, 0.005)
+    if len(s) > 3000:
+        pick = np.random.default_rng(len(s)).choice(len(s), 3000, replace=False)
+        s, weight = s[pick], weight[pick]
+    if weight.sum() <= 0:
+        return []
+    power = np.abs(np.exp(2j * np.pi * s[None, :] / runs[:, None]) @ weight) / weight.sum()
+    # like rises, sub-multiples of the run score too: keep the longest run near the best power
+    good = np.nonzero(power >= 0.85 * power.max())[0]
+    return [float(runs[good[-1]])] if len(good) and power.max() > 0.15 else []
 
 
 def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsConfig) -> list:
     """The band thickness under-estimates the rise when corners are unsampled; try the periodogram's
     best rise too (tread levels sit at integer multiples of the rise above the floor)."""
     rises = np.arange(cfg.rise_min_m, cfg.rise_max_m + 1e-9, 0.0025)
+    if len(h) > 3000:  # the periodogram needs the heights' distribution, not every point
+        pick = np.random.default_rng(len(h)).choice(len(h), 3000, replace=False)
+        h, weight = h[pick], weight[pick]
     phase = np.exp(2j * np.pi * h[None, :] / rises[:, None])
     power = np.abs(phase @ weight) / max(weight.sum(), 1e-9)
     # sub-multiples of the true rise score as well: prefer the largest rise close to the best power

@@ -17,20 +17,47 @@ def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
 
+def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
+    """(cell index of every point, number of cells): cells of a regular grid, numbered densely.
+
+    The integer coordinates are packed into one int64 so that a 1-D np.unique does the grouping,
+    several times faster than np.unique over rows.
+    """
+    q = np.floor(points / cell_m).astype(np.int64)
+    q -= q.min(axis=0)
+    span = q.max(axis=0) + 1
+    key = q[:, 0]
+    for axis in range(1, q.shape[1]):
+        key = key * span[axis] + q[:, axis]
+    _, inverse = np.unique(key, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return inverse, int(inverse.max()) + 1 if len(inverse) else 0
+
+
 def voxel_down(points: np.ndarray, leaf_m: float) -> np.ndarray:
+    """Centroid of the points in each voxel (PCL's VoxelGrid, without its index overflow)."""
     if leaf_m <= 0 or len(points) == 0:
         return points
-    return np.asarray(to_o3d(points).voxel_down_sample(leaf_m).points)
+    ids, n = cell_ids(points, leaf_m)
+    counts = np.bincount(ids, minlength=n).astype(float)
+    return np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(3)], axis=1)
 
 
 def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
-    """Unit normals oriented toward the sensor at the origin: every surface is seen from its front."""
-    pcd = to_o3d(points)
+    """Unit normals oriented toward the sensor at the origin: every surface is seen from its front.
+
+    Computed on a grid of half the radius and shared by the points of a cell: a normal is a
+    property of the neighbourhood, so finer sampling only costs time.
+    """
+    ids, n = cell_ids(points, radius_m / 2.0)
+    counts = np.bincount(ids, minlength=n).astype(float)
+    centres = np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(3)], axis=1)
+    pcd = to_o3d(centres)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
-    normals = np.asarray(pcd.normals)
-    flip = np.einsum("ij,ij->i", normals, points) > 0
-    normals[flip] *= -1.0
-    return normals
+    cell_normals = np.asarray(pcd.normals)
+    flip = np.einsum("ij,ij->i", cell_normals, centres) > 0
+    cell_normals[flip] *= -1.0
+    return cell_normals[ids]
 
 
 def unit(v) -> np.ndarray:
@@ -123,8 +150,8 @@ def _largest_level_plane(points: np.ndarray, cos_tilt: float, seed: int, tries: 
     plane fitted to a whole floor is not.
     """
     rest = points
-    if len(rest) > 30000:
-        rest = rest[np.random.default_rng(seed).choice(len(rest), 30000, replace=False)]
+    if len(rest) > 15000:
+        rest = rest[np.random.default_rng(seed).choice(len(rest), 15000, replace=False)]
     for attempt in range(tries):
         if len(rest) < 100:
             return None
@@ -132,7 +159,7 @@ def _largest_level_plane(points: np.ndarray, cos_tilt: float, seed: int, tries: 
         if fit is None:
             return None
         normal, _, inliers = fit
-        if len(inliers) < 0.05 * len(points) * len(rest) / len(points):
+        if len(inliers) < 0.05 * len(rest):
             return None
         if abs(normal[2]) >= cos_tilt:
             normal, _ = fit_plane_lsq(rest[inliers])

@@ -196,10 +196,9 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
 def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
     """Index arrays of the 2-D clusters of xy; DBSCAN runs on occupied cells, not on every point."""
     cell = eps_m / 3.0
-    keys = np.floor(xy / cell).astype(np.int64)
-    uniq, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    centres = (uniq + 0.5) * cell
+    inverse, n = geo.cell_ids(xy, cell)
+    counts = np.bincount(inverse, minlength=n).astype(float)
+    centres = np.stack([np.bincount(inverse, weights=xy[:, k], minlength=n) / counts for k in range(2)], axis=1)
     pcd = geo.to_o3d(np.column_stack([centres, np.zeros(len(centres))]))
     cell_labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=1, print_progress=False))
     labels = cell_labels[inverse]
@@ -315,10 +314,7 @@ def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0
     They are kept out of the direction seeds and carry no weight in the profile fit, since a wall
     at the back of a room faces the sensor exactly like a riser does.
     """
-    keys = np.floor(p[:, :2] / cell_m).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    n = inverse.max() + 1 if len(inverse) else 0
+    inverse, n = geo.cell_ids(p[:, :2], cell_m)
     hi = np.full(n, -np.inf)
     lo = np.full(n, np.inf)
     np.maximum.at(hi, inverse, p[:, 2])
