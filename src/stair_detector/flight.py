@@ -141,15 +141,26 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     return best
 
 
+def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.004) -> np.ndarray:
+    """|mean of exp(2 pi i v / period)| for each period, over a weighted histogram of the values
+    (a few hundred bins instead of every point)."""
+    total = weight.sum()
+    if total <= 0:
+        return np.zeros(len(periods))
+    lo = values.min()
+    hist = np.bincount(((values - lo) / bin_m).astype(np.int64), weights=weight)
+    centres = lo + (np.arange(len(hist)) + 0.5) * bin_m
+    keep = hist > 0
+    phase = np.exp(2j * np.pi * centres[keep][None, :] / periods[:, None])
+    return np.abs(phase @ hist[keep]) / total
+
+
 def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> list:
     """Runs at which the profile's abscissae repeat: risers stack at one abscissa each, one run apart."""
     runs = np.arange(cfg.run_min_m, cfg.run_max_m + 1e-9, 0.005)
-    if len(s) > 3000:
-        pick = np.random.default_rng(len(s)).choice(len(s), 3000, replace=False)
-        s, weight = s[pick], weight[pick]
     if weight.sum() <= 0:
         return []
-    power = np.abs(np.exp(2j * np.pi * s[None, :] / runs[:, None]) @ weight) / weight.sum()
+    power = _periodogram(s, weight, runs)
     # like rises, sub-multiples of the run score too: keep the longest run near the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
     return [float(runs[good[-1]])] if len(good) and power.max() > 0.15 else []
@@ -159,11 +170,7 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     """The band thickness under-estimates the rise when corners are unsampled; try the periodogram's
     best rise too (tread levels sit at integer multiples of the rise above the floor)."""
     rises = np.arange(cfg.rise_min_m, cfg.rise_max_m + 1e-9, 0.0025)
-    if len(h) > 3000:  # the periodogram needs the heights' distribution, not every point
-        pick = np.random.default_rng(len(h)).choice(len(h), 3000, replace=False)
-        h, weight = h[pick], weight[pick]
-    phase = np.exp(2j * np.pi * h[None, :] / rises[:, None])
-    power = np.abs(phase @ weight) / max(weight.sum(), 1e-9)
+    power = _periodogram(h, weight, rises)
     # sub-multiples of the true rise score as well: prefer the largest rise close to the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
     r_period = float(rises[good[-1]]) if len(good) else r0

@@ -175,7 +175,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
             directions.append(d)
             members = vertical.copy()
             members[vertical] = (climb @ d) > np.cos(np.radians(12))
-            seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45))
+            seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45) if box[2] >= 30)
     # the layout of what rises above (or drops below) the floor: a flight is wide across its climb
     for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)),
                               (False, p[:, 2] < floor_h - 0.05)):
@@ -184,13 +184,19 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
         for members in _clusters_2d(p[region, :2], eps_m=0.3):
             q = p[region][members, :2]
             centre = q.mean(axis=0)
-            evals, evecs = np.linalg.eigh(np.cov((q - centre).T))
-            d = evecs[:, 0]
-            # ascending flights climb away from the sensor; descending ones climb toward it
-            if (d @ centre < 0) == ascending:
-                d = -d
-            seeds.extend((d, *box) for box in _boxes(q, d, eps_m=None))
-    return seeds
+            _, evecs = np.linalg.eigh(np.cov((q - centre).T))
+            # a flight may be longer than wide or wider than long: both axes are candidates
+            for d in (evecs[:, 0], evecs[:, 1]):
+                # ascending flights climb away from the sensor; descending ones climb toward it
+                if (d @ centre < 0) == ascending:
+                    d = -d
+                seeds.extend((d, *box) for box in _boxes(q, d, eps_m=None))
+    # the best supported first; a flight is rarely found from the twentieth guess
+    seeds.sort(key=lambda seed: -seed[3])
+    return [seed[:3] for seed in seeds[:MAX_SEEDS]]
+
+
+MAX_SEEDS = 12
 
 
 def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
@@ -220,7 +226,7 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     for g in groups:
         lat = xy[g] @ lat_dir
         s = xy[g] @ d
-        out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max()))))
+        out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max())), len(g)))
     return out
 
 
@@ -348,7 +354,32 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser)
     if fit is None:
         return None
+    treads = (fit.tread_j != NONE) & (fit.tread_j != 0)
+    if (fit.riser_j != NONE).sum() < 0.2 * treads.sum() and treads.sum() >= 20:
+        # seen from above, a flight shows treads only, and no riser to align on: align on its
+        # sides instead, which run along the climb and are narrowest seen along it
+        d_new = _align_on_sides(p[treads, :2], d)
+        if d_new @ d < np.cos(np.radians(0.3)):
+            d = d_new
+            s = p[:, :2] @ d
+            refit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser)
+            if refit is not None:
+                fit = refit
     return _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser)
+
+
+def _align_on_sides(xy: np.ndarray, d: np.ndarray, span_deg: float = 12.0) -> np.ndarray:
+    """The direction across which the treads' lateral extent is smallest."""
+    best, best_extent = d, np.inf
+    for step_deg, span in ((1.0, span_deg), (0.2, 1.0)):
+        centre = np.arctan2(best[1], best[0])
+        for off in np.radians(np.arange(-span, span + 1e-9, step_deg)):
+            cand = np.array([np.cos(centre + off), np.sin(centre + off)])
+            lat = xy @ np.array([-cand[1], cand[0]])
+            lo, hi = np.percentile(lat, [1, 99])
+            if hi - lo < best_extent:
+                best, best_extent = cand, hi - lo
+    return best
 
 
 def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
@@ -368,8 +399,13 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
 
     # step j is riser j with the level j above it; the floor (level 0) is a lattice level, so
     # the flight is the longest run of seen steps that starts or ends beside it
+    def level_seen(j):
+        return j == 0 or (tj == j).sum() >= max(min_pts // 2, 3)
+
     def seen(j):
-        return int((tj == j).sum() + (rj == j).sum() + (tj == j - 1).sum() * (j - 1 == 0)) >= min_pts
+        # a riser of its own, or the two levels it joins (seen from above, risers hide)
+        return (rj == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
+                                               and (tj == j).sum() + (tj == j - 1).sum() >= min_pts)
 
     runs_found = []
     for start in (1, 0):
@@ -507,6 +543,8 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     confidence = float(np.clip(min(1.0, len(steps) / 4.0) * (0.4 + 0.6 * regularity) * (0.5 + 0.5 * measured)
                                * min(1.0, 0.3 + inlier_frac), 0.0, 1.0))
 
+    if confidence < cfg.min_confidence:
+        return None
     stair = Staircase(
         direction=direction, steps=len(steps), rise_m=rise_m, run_m=run_m, width_m=width, slope_deg=slope_deg,
         height_m=float(sum(rises)), step_rises_m=[float(v) for v in rises], step_runs_m=[float(v) for v in runs],
