@@ -70,11 +70,11 @@ class RailingConfig:
     height_max_m: float = _num(1.2, 0.0, 3.0, "highest rail height above the nosing line")
     side_margin_m: float = _num(0.30, 0.0, 2.0, "search this far outside each edge (thesis: width/2 + 0.25)")
     side_inset_m: float = _num(0.10, 0.0, 2.0, "and this far inside each edge")
-    cluster_tolerance_m: float = _num(0.15, 0.01, 5.0, "Euclidean cluster tolerance")
-    cluster_min_points: int = _num(10, 1, 10**7, "smallest railing cluster")
-    cluster_max_points: int = _num(25000, 1, 10**8, "largest railing cluster (thesis: 25000)")
+    min_points: int = _num(10, 1, 10**7, "a railing needs this many returns (posts and rail together)")
     min_length_fraction: float = _num(0.4, 0.0, 1.0,
-                                      "a rail runs along at least this fraction of the flight's length")
+                                      "a railing runs along at least this fraction of the flight's length")
+    max_wall_fraction: float = _num(0.3, 0.0, 1.0,
+                                    "more returns than this fraction above rail height means a wall, not a rail")
 
 
 @dataclass
@@ -171,8 +171,6 @@ def _check_consistency(cfg: Config) -> None:
         ("railing.height_min_m", cfg.railing.height_min_m, "railing.height_max_m", cfg.railing.height_max_m),
         ("preprocess.min_range_m", cfg.preprocess.min_range_m, "preprocess.max_range_m", cfg.preprocess.max_range_m),
         ("thesis.floor_z_min_m", cfg.thesis.floor_z_min_m, "thesis.floor_z_max_m", cfg.thesis.floor_z_max_m),
-        ("railing.cluster_min_points", cfg.railing.cluster_min_points,
-         "railing.cluster_max_points", cfg.railing.cluster_max_points),
     ]
     for lo_key, lo, hi_key, hi in pairs:
         if lo > hi:
