@@ -368,6 +368,26 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     return _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser)
 
 
+def _pooled_slope(x: np.ndarray, y: np.ndarray, groups: np.ndarray, keep: list) -> float:
+    """dy/dx within groups (each group centred on its own mean), or 0 with too little spread."""
+    num = den = 0.0
+    for g in keep:
+        m = groups == g
+        if m.sum() < 5:
+            continue
+        dx = x[m] - x[m].mean()
+        num += float(dx @ (y[m] - y[m].mean()))
+        den += float(dx @ dx)
+    return num / den if den > 0.01 else 0.0
+
+
+def _steps_are_flat(s, h, tj, rj, steps, max_tread_deg: float = 5.0, max_riser_deg: float = 20.0) -> bool:
+    """Treads level along the climb and risers upright: what tells steps from a ramp."""
+    if abs(_pooled_slope(s, h, tj, steps)) > np.tan(np.radians(max_tread_deg)):
+        return False
+    return abs(_pooled_slope(h, s, rj, steps)) <= np.tan(np.radians(max_riser_deg))
+
+
 def _align_on_sides(xy: np.ndarray, d: np.ndarray, span_deg: float = 12.0) -> np.ndarray:
     """The direction across which the treads' lateral extent is smallest."""
     best, best_extent = d, np.inf
@@ -407,19 +427,23 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         return (rj == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
                                                and (tj == j).sum() + (tj == j - 1).sum() >= min_pts)
 
+    # the longest run of seen steps; a robot already on the flight sees it begin above the floor
+    observed = np.concatenate([tj[tj != NONE], rj[rj != NONE]])
+    if len(observed) == 0:
+        return None
     runs_found = []
-    for start in (1, 0):
-        j_lo = j_hi = start
-        if not seen(start):
-            continue
-        while seen(j_hi + 1) and j_hi < 200:
-            j_hi += 1
-        while seen(j_lo - 1) and j_lo > -200:
-            j_lo -= 1
-        runs_found.append((j_lo, j_hi))
+    j = int(observed.min())
+    while j <= int(observed.max()):
+        if seen(j):
+            start = j
+            while seen(j + 1):
+                j += 1
+            runs_found.append((start, j))
+        j += 1
     if not runs_found:
         return None
-    j_lo, j_hi = max(runs_found, key=lambda run: run[1] - run[0])
+    # the longest run wins; among equals, the one beside the floor
+    j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
     # risers in the order the robot meets them
@@ -481,6 +505,13 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     steps, rises, runs = steps[:n_ok], rises[:n_ok], runs[:n_ok - 1]
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
+    on_steps = np.isin(tj, steps) | np.isin(tj, [j - 1 for j in steps if j - 1 != 0]) | np.isin(rj, steps)
+    if on_steps.sum() >= 10 and np.std(h[on_steps] - s[on_steps] * (r / t)) < 0.15 * r:
+        # steps fill the band between the nosing line and the inner corners, one rise deep;
+        # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line
+        return None
+    if not _steps_are_flat(s, h, tj, rj, steps):
+        return None  # a ramp fits a fine staircase within the tolerances; its treads are not level
     rise_m = float(np.mean(rises))
     run_m = float(np.mean(runs)) if runs else float(t)
     slope_deg = float(np.degrees(np.arctan2(rise_m, run_m)))
