@@ -127,47 +127,69 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     its surfaces below the sensor (a sensor looks down onto the floor it stands on).
     """
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
-    plane_up = _largest_level_plane(points, cos_tilt, int(rng.integers(0, 2**31 - 1)))
+    plane_up = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
     if plane_up is not None:
         return plane_up
     candidates = dominant_axes(normals, rng)
     if not candidates:
         return np.array([0.0, 0.0, 1.0])
-    for cand in candidates:  # strongest first
-        axis = cand.axis if cand.axis[2] >= 0 else -cand.axis
-        if axis[2] >= cos_tilt:
-            return axis
+    # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
+    in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
+               if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
+    if in_cone:
+        return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
     members = np.abs(normals @ axis) > np.cos(np.radians(8.0))
     heights = points[members] @ axis
     return axis if np.median(heights) < 0 else -axis
 
 
-def _largest_level_plane(points: np.ndarray, cos_tilt: float, seed: int, tries: int = 4) -> Optional[np.ndarray]:
-    """Normal of the largest plane within the tilt cone of +z (the floor, for a robot's sensor).
+def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
+                         tries: int = 8) -> Optional[np.ndarray]:
+    """Up from the largest planes: the floor, checked against the walls.
 
-    Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines; a
-    plane fitted to a whole floor is not.
+    Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
+    planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
+    few centimetres of one inclined plane (the thesis's stair plane), which can outgrow a small
+    landing; walls stand square to the true up, and two of them give it as their cross product.
     """
     rest = points
     if len(rest) > 15000:
         rest = rest[np.random.default_rng(seed).choice(len(rest), 15000, replace=False)]
+    total = len(rest)
+    levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
-            return None
+            break
         fit = ransac_plane(rest, 0.03, 300, seed + attempt)
         if fit is None:
-            return None
+            break
         normal, _, inliers = fit
-        if len(inliers) < 0.05 * len(rest):
-            return None
+        if len(inliers) < 0.02 * total:
+            break
         if abs(normal[2]) >= cos_tilt:
-            normal, _ = fit_plane_lsq(rest[inliers])
-            return normal if normal[2] > 0 else -normal
+            lsq, _ = fit_plane_lsq(rest[inliers])
+            levels.append(lsq if lsq[2] > 0 else -lsq)
+        elif abs(normal[2]) < np.sin(np.radians(30)):
+            walls.append(normal)
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
         rest = rest[keep]
-    return None
+    wall_up = None
+    for i in range(len(walls)):
+        for j in range(i + 1, len(walls)):
+            cross = np.cross(walls[i], walls[j])
+            if np.linalg.norm(cross) > np.sin(np.radians(30)):
+                wall_up = unit(cross) * np.sign(cross[2])
+                break
+        if wall_up is not None:
+            break
+    if wall_up is None or wall_up[2] < cos_tilt:
+        return levels[0] if levels else wall_up if wall_up is not None and wall_up[2] >= cos_tilt else None
+    for level in levels:  # largest first
+        if level @ wall_up > np.cos(np.radians(4)):
+            return level
+    return wall_up
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:
