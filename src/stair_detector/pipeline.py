@@ -12,6 +12,7 @@ Stages (each timed in `DetectionResult.stage_ms`):
 """
 from __future__ import annotations
 
+import logging
 import time
 from typing import Optional
 
@@ -22,6 +23,14 @@ from .config import Config
 from .flight import NONE, fit_profile, tread_interior
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
+
+
+log = logging.getLogger("stair_detector.detect")
+
+
+def _reject(why: str, *args) -> None:
+    log.debug("flight candidate rejected: " + why, *args)
+    return None
 
 
 class _Timer:
@@ -55,15 +64,18 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     g_nrm = normals @ R.T
     timer.lap("up")
 
+    if gravity is None:
+        # every level surface in view (floor, landing, treads) shares the one up: fitted
+        # together they pin it better than any one of them, a small landing least of all
+        for _ in range(2):
+            refined = _refine_up_on_levels(g_pts)
+            if refined is None:
+                break
+            up = geo.unit(R.T @ refined)
+            R = geo.rotation_to_up(up)
+            g_pts = pts @ R.T
+            g_nrm = normals @ R.T
     floor = _find_floor(g_pts, g_nrm, config)
-    if floor is not None and gravity is None:
-        # the floor's own normal is a better up than the voted one; re-express everything in it
-        normal, _, _ = floor
-        up = geo.unit(R.T @ normal)
-        R = geo.rotation_to_up(up)
-        g_pts = pts @ R.T
-        g_nrm = normals @ R.T
-        floor = _find_floor(g_pts, g_nrm, config)
     timer.lap("floor")
 
     floor_result = None
@@ -86,6 +98,38 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     timer.lap("railing")
     return DetectionResult(points_in=len(points), runtime_ms=0.0, floor=floor_result, staircases=staircases,
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
+
+
+def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
+    """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
+    z = g_pts[:, 2]
+    below = z < -0.1
+    if below.sum() < 100:
+        return None
+    lo = z[below].min()
+    hist = np.bincount(((z[below] - lo) / 0.01).astype(np.int64))
+    smooth = np.convolve(hist, np.ones(3), mode="same")
+    peaks = [i for i in np.argsort(-smooth)[:40] if smooth[i] >= 60]
+    chosen = []
+    for i in peaks:
+        if all(abs(i - j) > 4 for j in chosen):
+            chosen.append(i)
+        if len(chosen) == max_levels:
+            break
+    parts = []
+    for i in chosen:
+        level = lo + (i + 0.5) * 0.01
+        q = g_pts[np.abs(z - level) < 0.02]
+        if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
+            parts.append(q - q.mean(axis=0))
+    if len(parts) < 1:
+        return None
+    stacked = np.concatenate(parts)
+    _, _, vt = np.linalg.svd(stacked, full_matrices=False)
+    normal = vt[-1] * np.sign(vt[-1][2])
+    if normal[2] < np.cos(np.radians(max_change_deg)):
+        return None
+    return normal
 
 
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
@@ -197,6 +241,9 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
 
 
 MAX_SEEDS = 12
+# std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
+# sampled flight, a few hundredths for the rings a lidar leaves on a ramp
+MIN_BAND_DEPTH = 0.15
 
 
 def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
@@ -430,7 +477,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     # the longest run of seen steps; a robot already on the flight sees it begin above the floor
     observed = np.concatenate([tj[tj != NONE], rj[rj != NONE]])
     if len(observed) == 0:
-        return None
+        return _reject("no step element seen")
     runs_found = []
     j = int(observed.min())
     while j <= int(observed.max()):
@@ -441,7 +488,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
             runs_found.append((start, j))
         j += 1
     if not runs_found:
-        return None
+        return _reject("no run of seen steps")
     # the longest run wins; among equals, the one beside the floor
     j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
@@ -449,7 +496,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     # risers in the order the robot meets them
     steps = list(range(j_lo, j_hi + 1)) if direction == "up" else list(range(j_hi, j_lo - 1, -1))
     if len(steps) < cfg.min_steps:
-        return None
+        return _reject("%d steps, fewer than min_steps", len(steps))
 
     # level heights: measured tread heights where a tread was seen, else the fitted lattice
     interior = tread_interior(s, tj, a, t, tol_riser)
@@ -501,23 +548,35 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
             n_ok = i + 1
             break
     if n_ok < cfg.min_steps:
-        return None
+        return _reject("%d regular steps, fewer than min_steps", n_ok)
     steps, rises, runs = steps[:n_ok], rises[:n_ok], runs[:n_ok - 1]
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
     on_steps = np.isin(tj, steps) | np.isin(tj, [j - 1 for j in steps if j - 1 != 0]) | np.isin(rj, steps)
-    if on_steps.sum() >= 10 and np.std(h[on_steps] - s[on_steps] * (r / t)) < 0.15 * r:
+    treads_seen = np.isin(tj, [j for j in steps] + [j - 1 for j in steps if j - 1 != 0])
+    level_rms = float(np.sqrt(np.mean((h[treads_seen] - tj[treads_seen] * r) ** 2))) if treads_seen.any() else 0.0
+    if direction == "down" and treads_seen.sum() >= 10 and level_rms > 0.012:
+        # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
+        return _reject("tread heights off the rise lattice: a ramp")
+    band_depth = float(np.std(h[on_steps] - s[on_steps] * (r / t)) / r) if on_steps.any() else 0.0
+    cloud_slope = float(np.degrees(np.arctan(np.polyfit(s[on_steps], h[on_steps], 1)[0]))) if on_steps.sum() > 3 else 0.0
+    log.debug("band depth %.3f rise, level rms %.4f m, cloud slope %.1f vs lattice %.1f deg", band_depth, level_rms,
+              cloud_slope, np.degrees(np.arctan2(r, t)))
+    if on_steps.sum() >= 10 and cloud_slope < cfg.slope_min_deg - 2.0:
+        # the returns themselves climb too gently: a ramp's ring arcs fitted as steps
+        return _reject("returns climb at %.1f deg, under slope_min_deg", cloud_slope)
+    if direction == "up" and on_steps.sum() >= 10 and band_depth < MIN_BAND_DEPTH:
         # steps fill the band between the nosing line and the inner corners, one rise deep;
         # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line
-        return None
+        return _reject("points on one line: a ramp")
     if not _steps_are_flat(s, h, tj, rj, steps):
-        return None  # a ramp fits a fine staircase within the tolerances; its treads are not level
+        return _reject("treads not level or risers not upright")  # a ramp fits a fine staircase within the tolerances; its treads are not level
     rise_m = float(np.mean(rises))
     run_m = float(np.mean(runs)) if runs else float(t)
     slope_deg = float(np.degrees(np.arctan2(rise_m, run_m)))
     if not (cfg.rise_min_m <= rise_m <= cfg.rise_max_m and cfg.run_min_m <= run_m <= cfg.run_max_m
             and cfg.slope_min_deg <= slope_deg <= cfg.slope_max_deg):
-        return None
+        return _reject("rise, run or slope out of range")
 
     # width: each step's lateral extent, the median over the steps that were well seen
     extents = []
@@ -526,12 +585,12 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
             lo, hi = np.percentile(lat[m_all | m], [0.5, 99.5])
             extents.append((lo, hi))
     if not extents:
-        return None
+        return _reject("no step wide enough to measure")
     ext = np.array(extents)
     lat_lo, lat_hi = float(np.median(ext[:, 0])), float(np.median(ext[:, 1]))
     width = lat_hi - lat_lo
     if width < cfg.min_width_m:
-        return None
+        return _reject("narrower than min_width_m")
 
     members = np.zeros(len(idx), bool)
     step_of_point = np.zeros(len(idx), np.int32)
@@ -575,7 +634,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
                                * min(1.0, 0.3 + inlier_frac), 0.0, 1.0))
 
     if confidence < cfg.min_confidence:
-        return None
+        return _reject("confidence below min_confidence")
     stair = Staircase(
         direction=direction, steps=len(steps), rise_m=rise_m, run_m=run_m, width_m=width, slope_deg=slope_deg,
         height_m=float(sum(rises)), step_rises_m=[float(v) for v in rises], step_runs_m=[float(v) for v in runs],
