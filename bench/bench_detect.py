@@ -123,7 +123,7 @@ def group_summaries(rows: list, sources: list) -> dict:
 
 def speed(method: str, sensor: str, frames: int, seed: int, use_gravity: bool) -> dict:
     """Median detect() time and per-stage medians over `frames` clouds of one sensor."""
-    totals, stages, points = [], {}, []
+    totals, per_frame, points = [], [], []
     for i in range(frames):
         frame = simulate(random_scene(KINDS[i % len(KINDS)], seed + SPEED_SEED_OFFSET + i, sensor), sensor)
         gravity = -np.asarray(frame.truth.up, dtype=float) if use_gravity else None
@@ -131,8 +131,9 @@ def speed(method: str, sensor: str, frames: int, seed: int, use_gravity: bool) -
         result, _ = _run(frame.points, method, seed, gravity)
         totals.append((time.perf_counter() - t0) * 1000.0)
         points.append(len(frame.points))
-        for k, v in result.stage_ms.items():
-            stages.setdefault(k, []).append(float(v))
+        per_frame.append(result.stage_ms)
+    names = list(dict.fromkeys(k for st in per_frame for k in st))
+    stages = {k: [float(st.get(k, 0.0)) for st in per_frame] for k in names}  # a skipped stage took 0 ms
     return {"method": method, "sensor": sensor, "frames": frames,
             "points_median": int(statistics.median(points)) if points else 0,
             "median_ms": statistics.median(totals) if totals else None,

@@ -154,14 +154,14 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     landing; walls stand square to the true up, and two of them give it as their cross product.
     """
     rest = points
-    if len(rest) > 15000:
-        rest = rest[np.random.default_rng(seed).choice(len(rest), 15000, replace=False)]
+    if len(rest) > 6000:  # floors and walls are big: a sample finds them as well
+        rest = rest[np.random.default_rng(seed).choice(len(rest), 6000, replace=False)]
     total = len(rest)
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
             break
-        fit = ransac_plane(rest, 0.03, 300, seed + attempt)
+        fit = ransac_plane(rest, 0.03, 200, seed + attempt)
         if fit is None:
             break
         normal, _, inliers = fit

@@ -32,6 +32,7 @@ PCL_DEFAULT_ITERATIONS = 50
 PCL_PROBABILITY = 0.99
 # Safety bound on the line loop inside one stair plane (the C++ has none).
 MAX_LINES_PER_PLANE = 1000
+RANSAC_CHUNK = 50  # plane RANSAC trials per open3d call (see segment_plane)
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 
@@ -54,21 +55,40 @@ def _fit_plane(points: np.ndarray) -> np.ndarray:
     return np.append(normal, -normal @ centroid)
 
 
+def _pcl_trials(inlier_fraction: float, sample_size: int, probability: float = PCL_PROBABILITY) -> float:
+    """PCL RANSAC's adaptive trial count k = log(1 - p) / log(1 - w^s)."""
+    eps = np.finfo(float).eps
+    p_no_outliers = min(max(1.0 - inlier_fraction ** sample_size, eps), 1.0 - eps)
+    return math.log(1.0 - probability) / math.log(p_no_outliers)
+
+
 def segment_plane(points: np.ndarray, distance_m: float, iterations: int) -> Optional[tuple]:
     """SACSegmentation(SACMODEL_PLANE, SAC_RANSAC, optimised coefficients) -> (plane, inlier indices).
 
     open3d's RANSAC draws from its global generator: the caller seeds it once with
-    `o3d.utility.random.seed`. After RANSAC the coefficients are refitted on the inliers and the
-    inliers re-selected with the refitted plane, as PCL does. None when no plane is found.
+    `o3d.utility.random.seed`. open3d stops early in parallel threads, which makes its answer
+    depend on thread timing even with a seed; run with probability 1 (every trial done) it is
+    reproducible. So the trials run in chunks of RANSAC_CHUNK with probability 1, and PCL's
+    adaptive count (probability 0.99) decides after each chunk whether more are needed, up to
+    `iterations`. After RANSAC the coefficients are refitted on the inliers and the inliers
+    re-selected with the refitted plane, as PCL does. None when no plane is found.
     """
-    if len(points) < 3:
+    n = len(points)
+    if n < 3:
         return None
-    _, inliers = _cloud(points).segment_plane(distance_threshold=distance_m, ransac_n=3,
-                                              num_iterations=int(iterations), probability=PCL_PROBABILITY)
-    inliers = np.asarray(inliers, dtype=np.int64)
-    if len(inliers) < 3:
+    cloud = _cloud(points)
+    best, done, needed = np.empty(0, np.int64), 0, int(iterations)
+    while done < needed:
+        trials = min(RANSAC_CHUNK, needed - done)
+        _, inliers = cloud.segment_plane(distance_threshold=distance_m, ransac_n=3, num_iterations=trials,
+                                         probability=1.0)
+        done += trials
+        if len(inliers) > len(best):
+            best = np.asarray(inliers, dtype=np.int64)
+            needed = min(int(iterations), math.ceil(_pcl_trials(len(best) / n, 3)))
+    if len(best) < 3:
         return None
-    plane = _fit_plane(points[inliers])
+    plane = _fit_plane(points[best])
     refined = np.flatnonzero(np.abs(points @ plane[:3] + plane[3]) <= distance_m)
     if len(refined) == 0:
         return None
@@ -142,16 +162,13 @@ def ransac_line(points: np.ndarray, axis: np.ndarray, eps_rad: float, distance_m
         sel = idx[start:start + chunk]
         counts[sel] = (_line_distances(points, origins[sel], directions[sel]) <= distance_m).sum(axis=1)
 
-    log_p = math.log(1.0 - probability)
     best, best_count, k, done = -1, -1, 1.0, 0
-    eps = np.finfo(float).eps
     for t in range(trials):
         if done >= k:
             break
         if counts[t] > best_count:
             best, best_count = t, int(counts[t])
-            p_no_outliers = min(max(1.0 - (best_count / n) ** 2, eps), 1.0 - eps)
-            k = log_p / math.log(p_no_outliers)
+            k = _pcl_trials(best_count / n, 2, probability)
         done += 1
     if best < 0 or not valid[best] or best_count < 2:
         return np.empty(0, np.int64)
@@ -293,10 +310,12 @@ def _zavrsni(cloud: np.ndarray, cfg, rng: np.random.Generator, line_model: str, 
                 # With axis (0, 0, 1) PCL's PARALLEL_LINE only accepts lines within line_eps_deg of
                 # VERTICAL. A plane inclined 15-45 degrees holds no line steeper than its own
                 # inclination (>= 45 degrees off vertical), so on a clean stair plane every trial
-                # is invalid and the loop ends at once: no width and no height. What it can catch
-                # are near-vertical strips where the 1 cm plane slab cuts risers or other vertical
-                # structure (thickness, noise, stray points) - their lengths are not the stair's
-                # width. line_model="perpendicular" gives the step-edge lines the thesis meant.
+                # is invalid and the loop ends at once: no width and no height. All it can catch
+                # is two points stacked nearly vertically inside the 1 cm slab (where the slab
+                # cuts a riser, or noise); their inliers are a blob a few cm across whose PCA
+                # refit mostly leans out of the cone (no inliers, loop ends), else a "line" of a
+                # few cm - a measure of the slab's thickness, never of the stair's width.
+                # line_model="perpendicular" gives the step-edge lines the thesis meant.
                 line = ransac_line(rest, axis, eps_rad, cfg.line_distance_m, rng, model=line_model)
                 if len(line) == 0:
                     break
@@ -380,7 +399,8 @@ def detect_thesis(points: np.ndarray, config: Config, line_model: str = "paralle
         raise ValueError(f"line_model must be 'parallel' or 'perpendicular', got {line_model!r}")
     start = time.perf_counter()
     cfg = config.thesis
-    stage_ms: dict = {}
+    # every stage is listed, 0 when skipped (no floor: no plane loop; no stairs: no railing)
+    stage_ms: dict = {"voxel": 0.0, "floor": 0.0, "planes": 0.0, "lines": 0.0, "railing": 0.0}
     pts = np.asarray(points, dtype=np.float64)
     pts = pts[np.isfinite(pts).all(axis=1)]
 
@@ -411,11 +431,11 @@ def detect_thesis(points: np.ndarray, config: Config, line_model: str = "paralle
             # contract's left is the +y end.
             left, right = (a, b) if a[1] >= b[1] else (b, a)
         railing = None
-        t0 = time.perf_counter()
         if config.railing.enabled:
+            t0 = time.perf_counter()
             o3d.utility.random.seed(int(config.seed))  # Ograda.cpp is a separate program
             railing = _ograda(cloud, cfg, {"plane": plane, "points": stair["points"]}, climb)
-        stage_ms["railing"] = (time.perf_counter() - t0) * 1000.0
+            stage_ms["railing"] = (time.perf_counter() - t0) * 1000.0
         staircases.append(Staircase(
             direction="up", steps=0, rise_m=None, run_m=None,
             width_m=stair["width_m"], slope_deg=stair["slope_deg"], height_m=stair["height_m"],

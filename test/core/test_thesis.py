@@ -89,7 +89,7 @@ def test_step_edge_lines_measure_width_and_bound_height():
     # whenever the line loop ends early: PCL refits each line without the angle constraint and
     # then rejects it if it leans out of the cone - likely, since the winning strips are the
     # diagonal ones at the cone's edge - and a rejected line ends the loop. Single runs over
-    # seeds 0-4 give 0.16 to 0.56 m for 0.595 m: tested are that it never over-measures and that
+    # seeds 0-4 give 0.37 to 0.56 m for 0.595 m: tested are that it never over-measures and that
     # the best run is within 5 cm; the width's median is within 5 cm.
     widths, heights = [], []
     for seed in range(5):
@@ -111,11 +111,13 @@ def test_step_edge_lines_measure_width_and_bound_height():
 
 
 def test_same_seed_same_result():
+    # open3d's own early stop makes segment_plane depend on thread timing; thesis.segment_plane
+    # must not (it failed about one run in three under load before it ran open3d's trials whole)
     pts = synthetic_cloud(3)
-    a = detect_thesis(pts, thesis_config(7), line_model="perpendicular").to_dict()
-    b = detect_thesis(pts, thesis_config(7), line_model="perpendicular").to_dict()
-    a.pop("runtime_ms"), b.pop("runtime_ms")
-    assert a == b
+    runs = [detect_thesis(pts, thesis_config(7), line_model="perpendicular").to_dict() for _ in range(3)]
+    for r in runs:
+        r.pop("runtime_ms")
+    assert runs[0] == runs[1] == runs[2]
 
 
 def test_cloud_without_floor_gives_nothing():

@@ -128,10 +128,14 @@ class Probe:
 
     # ---------------------------------------------------------------- commands
 
+    def _from_node(self, sub) -> bool:
+        return any(getattr(c, "callerid_pub", None) == self.node for c in list(sub.impl.connections))
+
     def wait_connected(self, timeout: float = 30.0) -> dict:
+        """The node subscribes to our input; we receive its outputs and its /rosout (warnings)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            outputs = all(s.get_num_connections() > 0 for s in self.subs[:5])
+            outputs = all(s.get_num_connections() > 0 for s in self.subs[:5]) and self._from_node(self.subs[6])
             if self.pub.get_num_connections() > 0 and outputs:
                 return {"ok": True}
             time.sleep(0.05)

@@ -297,6 +297,15 @@ def test_worker_survives_unexpected_errors(monkeypatch):
     assert "boom in the pipeline" in values["last error"]
 
 
+def test_callback_keeps_only_the_newest_cloud(monkeypatch):
+    node = _offline_node(monkeypatch, detect)  # no worker thread: nothing is taken from the slot
+    msgs = [to_rospy(np.zeros((3, 3)), None, Header(stamp=rospy.Time(k, 0), frame_id=FRAME)) for k in range(1, 5)]
+    for msg in msgs:
+        node._on_cloud(msg)
+    assert node.stats.received == 4 and node.stats.dropped == 3
+    assert node._pending[0] is msgs[-1]
+
+
 def test_bad_clouds_are_refused_and_logged_once(monkeypatch):
     node = _offline_node(monkeypatch, detect)
     warnings = []
@@ -315,6 +324,50 @@ def test_bad_clouds_are_refused_and_logged_once(monkeypatch):
     assert len(warnings) == 5, warnings
     for reason in ("no 'x' field", "empty cloud", "NaN", "shorter than row_step*height", "min_points"):
         assert sum(reason in w for w in warnings) == 1, (reason, warnings)
+
+
+# ------------------------------------------------------------------------------ bootstrap
+
+def _bootstrap_script(tmp_path: Path, modules) -> Path:
+    script = tmp_path / "scripts" / "probe_runtime"
+    script.parent.mkdir(exist_ok=True)
+    script.write_text(f"""#!/usr/bin/env python3
+import sys
+sys.path.insert(0, {str(REPO / "src")!r})
+from stair_detector._bootstrap import ensure_runtime
+ensure_runtime({tuple(modules)!r}, repo={str(REPO)!r})
+import os
+print(sys.executable, os.environ.get("STAIR_DETECTOR_BOOTSTRAP_TRIED", "-"), *sys.argv[1:])
+""")
+    script.chmod(0o755)
+    return script
+
+
+def test_bootstrap_reexecs_into_an_interpreter_with_rospy(tmp_path):
+    from stair_detector import _bootstrap
+
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", _bootstrap.TRIED_ENV)}
+    for python in {"/usr/bin/env", PY}:  # PATH's python3 (often without rospy), and the venv's
+        args = [python, "python3"] if python == "/usr/bin/env" else [python]
+        script = _bootstrap_script(tmp_path, ("rospy", "numpy"))
+        out = subprocess.run([*args, str(script), "__name:=x"], env=env, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        executable, tried, arg = out.stdout.split()
+        assert arg == "__name:=x" and tried == "-"  # argv kept; the marker is gone once imports work
+        check = subprocess.run([executable, "-c", "import rospy, numpy"], capture_output=True, timeout=60)
+        assert check.returncode == 0
+
+
+def test_bootstrap_gives_up_with_one_line(tmp_path):
+    from stair_detector import _bootstrap
+
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", _bootstrap.TRIED_ENV)}
+    script = _bootstrap_script(tmp_path, ("json", "no_such_module_for_the_bootstrap_test"))
+    out = subprocess.run([PY, str(script)], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot import no_such_module_for_the_bootstrap_test" in lines[0], out.stderr
+    assert "/usr/bin/python3" in lines[0]  # it tried the others before giving up
 
 
 # ------------------------------------------------------------------------------ files
@@ -462,8 +515,8 @@ def test_bad_parameter_is_fatal(ros_master, tmp_path):
     assert out.returncode == 1, out.stderr
     assert "~stairs/rise_min_m" in out.stderr and "out of range" in out.stderr, out.stderr
 
-    out = subprocess.run([str(SCRIPT), "__name:=other_detector", "_gravity_timeout_s:=-2"], env=env, capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run([str(SCRIPT), "__name:=other_detector", "_gravity_timeout_s:=-2"], env=env,
+                         capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and "~gravity_timeout_s" in out.stderr, out.stderr
 
     # Through the launch file: an unknown key in the YAML loaded into the node's namespace.

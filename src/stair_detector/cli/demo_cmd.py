@@ -14,7 +14,7 @@ DEFAULT_DIR = Path("out") / "demo"
 # (label, detected key in the track's parameters, truth key, digits)
 _ROWS = (("rise [m]", "rise_m", "rise_m", 3), ("run [m]", "run_m", "run_m", 3),
          ("width [m]", "width_m", "width_m", 3), ("slope [deg]", "slope_deg", "slope_deg", 1),
-         ("height [m]", "height_m", "height_m", 3), ("steps", "steps", "steps", 0),
+         ("visible height [m]", "height_m", "visible_height_m", 3), ("visible steps", "steps", "steps_visible", 0),
          ("railing height [m]", "railing_height_m", "railing_height_m", 3))
 
 
@@ -35,6 +35,8 @@ def _cell(value, digits: int) -> str:
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"
+    if abs(value) < 0.5 * 10.0 ** -digits:
+        value = 0.0  # no "-0.000"
     return f"{value:.{digits}f}" if digits else f"{int(round(value))}"
 
 
@@ -62,6 +64,17 @@ def table(summary, truth: dict) -> str:
     return "\n".join(lines)
 
 
+def _visible_truth(recording: dict) -> dict:
+    """Median over the frames of what the sensor could see: visible steps and their height."""
+    import statistics
+    out = {}
+    for key in ("steps_visible", "visible_height_m"):
+        values = [f[key] for f in recording.get("frames") or [] if f.get(key) is not None]
+        if values:
+            out[key] = statistics.median(values)
+    return out
+
+
 def run(args) -> int:
     from stair_detector.io.analyze import analyze_bag, load_truth, truth_path, truth_staircase
     from stair_detector.io.recording import write_simulated_bag
@@ -77,7 +90,9 @@ def run(args) -> int:
         print(f"using the sample recording {bag}", flush=True)
     out_dir = work / bag.stem
     summary = analyze_bag(bag, out_dir, jobs=max(1, args.jobs), progress=not args.quiet)
-    truth = truth_staircase(load_truth(bag)) or {}
+    recording = load_truth(bag) or {}
+    truth = dict(truth_staircase(recording) or {})
+    truth.update(_visible_truth(recording))
     st = summary.staircase
     print()
     print(f"{summary.frames} frames analysed at {summary.frames_per_s:.1f} frames/s "

@@ -117,10 +117,15 @@ class AnalysisSummary:
 _WORKER: dict = {}
 
 
-def _init_worker(config: Config, gravity, single_thread: bool) -> None:
+# One process per core: OpenMP (open3d) and BLAS (numpy) thread pools in every worker would
+# oversubscribe the cores, and OpenBLAS' spinning threads make that several times slower. They read
+# these variables when they load, so the workers get them from their environment at start.
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _init_worker(config: Config, gravity, in_pool: bool) -> None:
     import signal
-    if single_thread:  # one process per core: keep open3d's OpenMP from oversubscribing
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if in_pool:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
     _WORKER["config"] = config
     _WORKER["gravity"] = gravity
@@ -146,11 +151,16 @@ def process_frame(task: FrameTask, source: str) -> FrameOutcome:
         else:
             xyz = task.xyz
         result = detect_module.detect(xyz, config, gravity)
-    except StairDetectorError as exc:
+    except Exception as exc:  # noqa: BLE001 - one frame must not end the analysis of a whole bag
+        if isinstance(exc, StairDetectorError):
+            error = str(exc)
+        else:  # a bug rather than a bad cloud: say so, and keep the traceback in the log
+            log.warning("frame %d of %s: internal error", task.index, source, exc_info=True)
+            error = f"internal error: {type(exc).__name__}: {exc}"
         record = {"source": source, "frame_id": frame_id or None, "stamp": _stamp_s(stamp_ns),
-                  "frame_index": task.index, "bag_time": _stamp_s(task.time_ns), "error": str(exc)}
+                  "frame_index": task.index, "bag_time": _stamp_s(task.time_ns), "error": error}
         return FrameOutcome(task.index, task.time_ns, record, None, frame_id, stamp_ns)
-    record = result.to_dict(source=source, frame_id=frame_id, stamp=_stamp_s(stamp_ns))
+    record = finite_or_none(result.to_dict(source=source, frame_id=frame_id, stamp=_stamp_s(stamp_ns)))
     record["frame_index"] = task.index
     record["bag_time"] = _stamp_s(task.time_ns)
     return FrameOutcome(task.index, task.time_ns, record, result, frame_id, stamp_ns)
@@ -171,6 +181,19 @@ def _mp_context():
 def _run_parallel(tasks: Iterator[FrameTask], source: str, jobs: int, config: Config,
                   gravity) -> Iterator[FrameOutcome]:
     """Frames over `jobs` processes, results in task order, at most 2 * jobs frames in flight."""
+    saved = {name: os.environ.get(name) for name in _THREAD_VARS}
+    for name, value in saved.items():
+        if value is None:  # a user's own setting wins
+            os.environ[name] = "1"
+    try:
+        yield from _pool_outcomes(tasks, source, jobs, config, gravity)
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+
+
+def _pool_outcomes(tasks, source: str, jobs: int, config: Config, gravity) -> Iterator[FrameOutcome]:
     from concurrent.futures import ProcessPoolExecutor
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(), initializer=_init_worker,
                                initargs=(config, gravity, True))
@@ -360,10 +383,25 @@ def write_csv(path: Path, records: list, assignment: dict) -> None:
             writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
 
 
+def finite_or_none(value):
+    """JSON-safe: non-finite floats become null (strict parsers refuse NaN and Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
+def _dumps(data, **kwargs) -> str:
+    return json.dumps(finite_or_none(data), allow_nan=False, **kwargs)
+
+
 def _write_json(path: Path, data) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, indent=2)
+        fh.write(_dumps(data, indent=2))
         fh.write("\n")
     os.replace(tmp, path)
 
@@ -412,7 +450,7 @@ def _scan_tasks(bag: BagReader, topic: str, every: int, start_s, end_s) -> Itera
     except ImportError as exc:
         raise BagError(f"{bag.name}: {topic} is a {LASERSCAN} topic, but the tilting-laser assembler "
                        f"(stair_detector.io.scan_source) is not available ({exc})") from None
-    for k, cloud in enumerate(scan_source.iter_assembled_clouds(bag.path, topic, start_s=start_s, end_s=end_s)):
+    for k, cloud in enumerate(scan_source.iter_assembled_clouds(bag, topic, start_s=start_s, end_s=end_s)):
         if k % every:
             continue
         xyz, frame_id, stamp_ns, time_ns = _assembled_parts(cloud)
@@ -453,6 +491,7 @@ def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Opt
 
     up: the up vector in the cloud frame (gravity = -up is given to `detect`); None: estimated.
     write_bag: also write a result bag (floor, stairs, JSON per frame) there.
+    report: draw report.png (off: faster, e.g. in tests).
     Raises BagError for a bag that cannot be read at all; for a damaged bag, after writing the
     outputs of the frames before the damage (`BagError.summary` holds them).
     KeyboardInterrupt is re-raised after frames.jsonl, frames.csv and summary.json are written.
@@ -487,12 +526,12 @@ def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Opt
         else:
             total = None
             tasks = _scan_tasks(bag, info.name, every, start_s, end_s)
-        _run(summary, tasks, source, total, config, gravity, jobs, progress, write_bag, report, bag_path)
+        _run(summary, tasks, source, total, config, gravity, jobs, progress, write_bag, report)
     return summary
 
 
 def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gravity, jobs: int,
-         progress: bool, write_bag, report: bool, bag_path: Path) -> None:
+         progress: bool, write_bag, report: bool) -> None:
     from tqdm import tqdm
 
     out_dir = summary.out_dir
@@ -515,7 +554,7 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gr
             try:
                 for outcome in outcomes:
                     rec = outcome.record
-                    fh.write(json.dumps(rec) + "\n")
+                    fh.write(_dumps(rec) + "\n")
                     fh.flush()  # line by line: an interrupted run leaves whole lines only
                     records.append(rec)
                     if rec.get("error"):
@@ -569,7 +608,8 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gr
     if interrupted:
         raise KeyboardInterrupt
     if summary.damage:
-        raise BagError(f"{summary.damage}; the results of those {summary.frames} frames are in {out_dir}",
+        raise BagError(f"{summary.damage}; the results of the {summary.frames} frames analysed before it "
+                       f"are in {out_dir}",
                        summary=summary)
 
 
@@ -593,10 +633,15 @@ def _conf_of(outcome: Optional[FrameOutcome]) -> float:
 
 def _write_result_frame(writer: ResultBagWriter, outcome: FrameOutcome) -> None:
     result = outcome.result
-    floor_xyz = stairs_xyz = None
+    floor_xyz = stairs_xyz = steps = None  # a frame with an error gets its JSON only
     if result is not None:
         floor_xyz = result.floor.points if result.floor is not None else np.empty((0, 3))
-        parts = [s.points for s in result.staircases if len(s.points)]
-        stairs_xyz = np.concatenate(parts, axis=0) if parts else np.empty((0, 3))
+        parts, step_parts = [np.empty((0, 3))], [np.empty(0, np.int32)]
+        for s in result.staircases:
+            p = np.asarray(s.points, dtype=float).reshape(-1, 3)
+            k = np.asarray(s.step_index).reshape(-1)
+            parts.append(p)
+            step_parts.append(k.astype(np.int32) if len(k) == len(p) else np.zeros(len(p), np.int32))
+        stairs_xyz, steps = np.concatenate(parts), np.concatenate(step_parts)
     writer.write(outcome.time_ns, outcome.frame_id, outcome.stamp_ns, floor_xyz, stairs_xyz,
-                 json.dumps(outcome.record))
+                 _dumps(outcome.record), stairs_step=steps)

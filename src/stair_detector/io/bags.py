@@ -20,6 +20,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Iterator, Optional, Sequence
 
+import numpy as np
+
 from stair_detector.errors import StairDetectorError
 
 POINTCLOUD2 = "sensor_msgs/PointCloud2"
@@ -101,7 +103,10 @@ def deserialize(raw: bytes, msgtype: str, msgdef: str = ""):
         if not msgdef:
             raise BagError(f"message type {msgtype} is unknown and the bag carries no definition for it")
         from rosbags.typesys import get_types_from_msg
-        store.register(get_types_from_msg(msgdef, name))
+        try:  # only the missing ones: the store's own (Header, ...) stay as they are
+            store.register({k: v for k, v in get_types_from_msg(msgdef, name).items() if k not in store.types})
+        except Exception as exc:  # noqa: BLE001 - a definition rosbags cannot parse
+            raise BagError(f"message type {msgtype}: its definition in the bag cannot be used ({exc})") from None
     try:
         return store.deserialize_ros1(raw, name)
     except Exception as exc:  # rosbags raises struct/index/value errors on bad bytes
@@ -317,7 +322,6 @@ class BagReader:
             raise BagError(f"{self.name}: not a ROS 1 bag (no '#ROSBAG V2.0' magic)")
         self.damage: Optional[str] = None
         self._reader = None
-        self._scan_conns: dict[int, _Conn] = {}
         self._counts: dict[str, int] = {}
         self._types: dict[str, str] = {}
         self._msgdefs: dict[str, str] = {}
@@ -337,7 +341,7 @@ class BagReader:
                 self._types[name] = ros1_type(info.msgtype or "")
                 self._msgdefs[name] = info.msgdef.data if info.msgdef else ""
             if reader.message_count:
-                self.start_ns, self.end_ns = reader.start_time, reader.end_time
+                self.start_ns, self.end_ns = reader.start_time, reader.end_time - 1  # rosbags: 1 ns past the last
 
     def _open_by_scanning(self) -> None:
         scan = _Scan(self.path)
@@ -351,7 +355,6 @@ class BagReader:
             self._counts.setdefault(conn.topic, counts.get(conn.topic, 0))
             self._types[conn.topic] = conn.msgtype
             self._msgdefs[conn.topic] = conn.msgdef
-        self._scan_conns = scan.conns
         if scan.damage:  # the scan says precisely where; the reader only that the index is gone
             self.damage = scan.damage
         if first is not None:
@@ -393,12 +396,18 @@ class BagReader:
                 n += sum(1 for e in self._reader.indexes.get(conn.id, ())
                          if (lo is None or e.time >= lo) and (hi is None or e.time <= hi))
         else:
-            n = sum(1 for m in self._raw(topics) if (lo is None or m[1] >= lo) and (hi is None or m[1] <= hi))
+            n = 0
+            try:
+                for _, time_ns, _ in self._raw(topics):
+                    n += (lo is None or time_ns >= lo) and (hi is None or time_ns <= hi)
+            except BagError:
+                pass  # the damage is reported by messages()
         return -(-n // max(1, every))
 
     # ---------------------------------------------------------------- messages
-    def _raw(self, topics: Sequence[str]) -> Iterator[tuple]:
-        """(topic, time_ns, raw) in bag order; raises BagError at damage."""
+    def _raw(self, topics: Sequence[str], lo: Optional[int] = None, hi: Optional[int] = None) -> Iterator[tuple]:
+        """(topic, time_ns, raw) in bag order; raises BagError at damage. An indexed bag skips the
+        messages outside [lo, hi] by its index (without reading them); a scanned one yields all."""
         wanted = set(topics)
         if self._reader is not None:
             conns = [c for c in self._reader.connections if c.topic in wanted]
@@ -406,12 +415,14 @@ class BagReader:
                 return
             count = 0
             try:
-                for conn, time_ns, raw in self._reader.messages(connections=conns):
+                for conn, time_ns, raw in self._reader.messages(connections=conns, start=lo,
+                                                                 stop=None if hi is None else hi + 1):
                     count += 1
                     yield conn.topic, time_ns, raw
             except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds on bad bytes
+                text = (str(exc).strip() or type(exc).__name__).rstrip(".")
                 raise BagError(f"{self.name}: damaged data after {count} messages of {', '.join(sorted(wanted))} "
-                               f"({_reader_problem(exc)})") from None
+                               f"({text})") from None
             return
         scan = _Scan(self.path)
         count = 0
@@ -435,14 +446,15 @@ class BagReader:
             raise BagError(f"every must be at least 1, got {every}")
         lo, hi = self._window_ns(start_s, end_s)
         index = {t: -1 for t in topics}
+        if self._reader is not None and lo is not None:
+            # messages before the window are skipped by the index: count them for the indices
+            for conn in self._reader.connections:
+                if conn.topic in index:
+                    index[conn.topic] += sum(1 for e in self._reader.indexes.get(conn.id, ()) if e.time < lo)
         in_window = 0
-        for topic, time_ns, raw in self._raw(topics):
+        for topic, time_ns, raw in self._raw(topics, lo, hi):
             index[topic] += 1
-            if lo is not None and time_ns < lo:
-                continue
-            if hi is not None and time_ns > hi:
-                if self._reader is not None and len(topics) == 1:
-                    return  # indexed bags are in time order
+            if (lo is not None and time_ns < lo) or (hi is not None and time_ns > hi):
                 continue
             in_window += 1
             if (in_window - 1) % every:
@@ -521,7 +533,7 @@ class BagWriter:
     `path`; an existing `path` is replaced.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, chunk_bytes: Optional[int] = None):
         from rosbags.rosbag1 import Writer
         self.path = Path(path)
         self._tmp = self.path.with_name(self.path.name + ".partial")
@@ -531,6 +543,8 @@ class BagWriter:
             if self._tmp.exists():
                 self._tmp.unlink()
             self._writer = Writer(self._tmp)
+            if chunk_bytes:  # rosbags' default is 1 MiB per chunk
+                self._writer.chunk_threshold = int(chunk_bytes)
             self._writer.open()
         except OSError as exc:
             raise BagError(f"{self.path}: cannot be written ({exc.strerror or exc})") from None
@@ -580,14 +594,22 @@ class ResultBagWriter:
         self.path = self._bag.path
         self.topics = (floor_topic, stairs_topic, result_topic)
 
-    def write(self, time_ns: int, frame_id: str, stamp_ns: int, floor_xyz, stairs_xyz, result_json: str) -> None:
-        """`floor_xyz`/`stairs_xyz`: (N, 3) arrays or None (no cloud written for this frame)."""
+    def write(self, time_ns: int, frame_id: str, stamp_ns: int, floor_xyz, stairs_xyz, result_json: str,
+              stairs_step=None) -> None:
+        """`floor_xyz`/`stairs_xyz`: (N, 3) arrays or None (no cloud written for this frame);
+        `stairs_step`: the 1-based step of each stair point, written as an int32 `step` field like
+        the node's `stube`."""
         from stair_detector.io.pointcloud2 import to_rosbags
         sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
         floor_topic, stairs_topic, result_topic = self.topics
-        for topic, xyz in ((floor_topic, floor_xyz), (stairs_topic, stairs_xyz)):
+        if stairs_xyz is not None:
+            n = len(stairs_xyz)
+            step = np.zeros(n, np.int32) if stairs_step is None or len(stairs_step) != n else stairs_step
+            stairs_extra = {"step": np.asarray(step, dtype=np.int32)}
+        for topic, xyz, extra in ((floor_topic, floor_xyz, None),
+                                  (stairs_topic, stairs_xyz, stairs_extra if stairs_xyz is not None else None)):
             if xyz is not None:
-                msg = to_rosbags(xyz, None, frame_id, sec, nsec)
+                msg = to_rosbags(np.asarray(xyz, dtype=float).reshape(-1, 3), extra, frame_id, sec, nsec)
                 self._bag.write_msg(topic, POINTCLOUD2, time_ns, msg)
         self._bag.write_msg(result_topic, STRING, time_ns, string_msg(result_json))
 

@@ -50,9 +50,9 @@ def _height_fn(result):
 
 
 def _horizontal_basis(up: np.ndarray) -> tuple:
-    """(forward, left): the frame axis least aligned with up, levelled, and up x forward."""
+    """(forward, left): the frame's x levelled (y, then z, when x is too close to up), up x forward."""
     axes = np.eye(3)
-    k = int(np.argmin(np.abs(axes @ up)))
+    k = next(i for i in range(3) if abs(axes[i] @ up) < 0.8)
     fwd = _unit(axes[k] - (axes[k] @ up) * up)
     return fwd, np.cross(up, fwd)
 
@@ -66,7 +66,8 @@ def _main_staircase(result, best_record: Optional[dict]):
 def _side_profile(ax, result, stair) -> None:
     ax.set_title("side profile (best frame)")
     ax.set_xlabel("along the climb direction [m]")
-    ax.set_ylabel("height above floor [m]")
+    ax.set_ylabel("height above the floor [m]" if result is not None and result.floor is not None
+                  else "height along up [m]")
     if stair is None:
         ax.text(0.5, 0.5, "no staircase detected", ha="center", va="center", transform=ax.transAxes)
         return
@@ -124,8 +125,14 @@ def _top_view(ax, result, stair) -> None:
         return
     up = _unit(result.up)
     fwd, left = _horizontal_basis(up)
-    ax.set_xlabel("forward [m]")
-    ax.set_ylabel("left [m]")
+    k = int(np.argmax(np.abs(fwd)))
+    if k == 0:  # REP 103: x forward, y left
+        ax.set_xlabel("forward (x, levelled) [m]")
+        ax.set_ylabel("left (up × x) [m]")
+    else:  # e.g. a camera frame: name the axes as they are
+        axis = "xyz"[k]
+        ax.set_xlabel(f"{axis} levelled [m]")
+        ax.set_ylabel(f"up × {axis} [m]")
 
     def xy(p):
         p = np.asarray(p, float).reshape(-1, 3)
@@ -194,7 +201,8 @@ def _over_time(ax, records: list, tracks: list, truth: Optional[dict]) -> None:
         from matplotlib.lines import Line2D
         handles.append(Line2D([], [], color="0.3", ls="--"))
         labels.append("truth")
-    ax.legend(handles + h2, labels + l2, loc="upper right", fontsize=7, ncol=3)
+    ax.legend(handles + h2, labels + l2, loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=7,
+              ncol=len(handles) + len(h2), frameon=False)
     ax.grid(True, alpha=0.3)
     ax.set_xlim(-0.05, max(0.1, max(stamps) - t0 + 0.05) if stamps else 1.0)
 
