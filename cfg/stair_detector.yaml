@@ -9,7 +9,7 @@ preprocess:
   normal_radius_m: 0.12  # neighbourhood radius for surface normals
   normal_max_nn: 24  # at most this many neighbours for a normal
 floor:
-  ransac_iterations: 1000  # RANSAC iterations for the floor plane (thesis: 1000)
+  ransac_iterations: 200  # RANSAC iterations for the floor plane (its points are pre-selected by height; the thesis ran 1000 on the whole cloud)
   ransac_distance_m: 0.02  # RANSAC inlier distance for the floor plane
   horizontal_tolerance_deg: 12.0  # a surface is horizontal within this angle of up
   max_sensor_tilt_deg: 45.0  # when up is estimated, prefer the candidate within this angle of the frame's +z
@@ -22,23 +22,23 @@ stairs:
   slope_min_deg: 15.0  # smallest accepted flight slope atan(rise/run)
   slope_max_deg: 50.0  # largest accepted flight slope
   min_steps: 2  # fewer visible steps than this is not a staircase (a curb is one)
-  min_width_m: 0.15  # narrower flights are rejected
+  min_width_m: 0.5  # narrower flights are rejected (building codes ask 0.8 m and more)
   max_height_m: 4.0  # stair points are searched up to this height above the floor
   vertical_tolerance_deg: 20.0  # a surface is vertical (a riser) within this angle
   level_tolerance_m: 0.03  # points within this height of a tread level belong to it
   min_step_points: 8  # a step is seen when its tread and riser hold this many points
   max_rise_deviation_m: 0.04  # each step's rise may differ from the mean by this much
   max_run_deviation_m: 0.08  # each step's run may differ from the mean by this much
+  min_confidence: 0.25  # flights fitted with less confidence are not reported
 railing:
   enabled: true  # search for railings beside each flight
   height_min_m: 0.6  # lowest rail height above the nosing line
   height_max_m: 1.2  # highest rail height above the nosing line
   side_margin_m: 0.3  # search this far outside each edge (thesis: width/2 + 0.25)
   side_inset_m: 0.1  # and this far inside each edge
-  cluster_tolerance_m: 0.15  # Euclidean cluster tolerance
-  cluster_min_points: 10  # smallest railing cluster
-  cluster_max_points: 25000  # largest railing cluster (thesis: 25000)
-  min_length_fraction: 0.4  # a rail runs along at least this fraction of the flight's length
+  min_points: 10  # a railing needs this many returns (posts and rail together)
+  min_length_fraction: 0.4  # a railing runs along at least this fraction of the flight's length
+  max_wall_fraction: 0.3  # more returns than this fraction above rail height means a wall, not a rail
 thesis:
   voxel_leaf_m: 0.01  # VoxelGrid leaf
   floor_z_min_m: -5.0  # PassThrough on z for the floor: lower limit

@@ -36,7 +36,7 @@ class PreprocessConfig:
 
 @dataclass
 class FloorConfig:
-    ransac_iterations: int = _num(1000, 1, 100000, "RANSAC iterations for the floor plane (thesis: 1000)")
+    ransac_iterations: int = _num(200, 1, 100000, "RANSAC iterations for the floor plane (its points are pre-selected by height; the thesis ran 1000 on the whole cloud)")
     ransac_distance_m: float = _num(0.02, 0.001, 0.5, "RANSAC inlier distance for the floor plane")
     horizontal_tolerance_deg: float = _num(12.0, 1.0, 45.0, "a surface is horizontal within this angle of up")
     max_sensor_tilt_deg: float = _num(45.0, 0.0, 180.0,
@@ -53,14 +53,14 @@ class StairsConfig:
     slope_min_deg: float = _num(15.0, 0.0, 90.0, "smallest accepted flight slope atan(rise/run)")
     slope_max_deg: float = _num(50.0, 0.0, 90.0, "largest accepted flight slope")
     min_steps: int = _num(2, 1, 100, "fewer visible steps than this is not a staircase (a curb is one)")
-    min_width_m: float = _num(0.15, 0.0, 10.0, "narrower flights are rejected")
+    min_width_m: float = _num(0.5, 0.0, 10.0, "narrower flights are rejected (building codes ask 0.8 m and more)")
     max_height_m: float = _num(4.0, 0.1, 50.0, "stair points are searched up to this height above the floor")
     vertical_tolerance_deg: float = _num(20.0, 1.0, 45.0, "a surface is vertical (a riser) within this angle")
     level_tolerance_m: float = _num(0.03, 0.002, 0.2, "points within this height of a tread level belong to it")
     min_step_points: int = _num(8, 1, 10**6, "a step is seen when its tread and riser hold this many points")
     max_rise_deviation_m: float = _num(0.04, 0.001, 0.5, "each step's rise may differ from the mean by this much")
     max_run_deviation_m: float = _num(0.08, 0.001, 1.0, "each step's run may differ from the mean by this much")
-    min_confidence: float = _num(0.35, 0.0, 1.0, "flights fitted with less confidence are not reported")
+    min_confidence: float = _num(0.25, 0.0, 1.0, "flights fitted with less confidence are not reported")
 
 
 @dataclass

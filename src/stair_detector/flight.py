@@ -54,10 +54,13 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
     if weight.sum() <= 0:
         return None
     window = cfg.rise_max_m + 0.02
-    angles = np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 0.5)
-    best = _best_band(s, h, weight, np.tan(np.radians(angles)), window)
+    coarse = np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 1.0)
+    best = _best_band(s, h, weight, np.tan(np.radians(coarse)), window)
     if best is None:
         return None
+    centre = np.degrees(np.arctan(best[1]))
+    fine = np.arange(centre - 0.75, centre + 0.76, 0.25)
+    best = _best_band(s, h, weight, np.tan(np.radians(fine)), window) or best
     _, tan_a, c0, thickness = best
     return tan_a, c0, thickness
 
@@ -141,7 +144,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     return best
 
 
-def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.004) -> np.ndarray:
+def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.01) -> np.ndarray:
     """|mean of exp(2 pi i v / period)| for each period, over a weighted histogram of the values
     (a few hundred bins instead of every point)."""
     total = weight.sum()
@@ -151,8 +154,9 @@ def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bi
     hist = np.bincount(((values - lo) / bin_m).astype(np.int64), weights=weight)
     centres = lo + (np.arange(len(hist)) + 0.5) * bin_m
     keep = hist > 0
-    phase = np.exp(2j * np.pi * centres[keep][None, :] / periods[:, None])
-    return np.abs(phase @ hist[keep]) / total
+    angle = (2 * np.pi) * centres[keep][None, :] / periods[:, None]
+    w = hist[keep]
+    return np.hypot(np.cos(angle) @ w, np.sin(angle) @ w) / total
 
 
 def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> list:
@@ -170,7 +174,7 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     """The band thickness under-estimates the rise when corners are unsampled; try the periodogram's
     best rise too (tread levels sit at integer multiples of the rise above the floor)."""
     rises = np.arange(cfg.rise_min_m, cfg.rise_max_m + 1e-9, 0.0025)
-    power = _periodogram(h, weight, rises)
+    power = _periodogram(h, weight, rises, bin_m=0.005)
     # sub-multiples of the true rise score as well: prefer the largest rise close to the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
     r_period = float(rises[good[-1]]) if len(good) else r0

@@ -46,7 +46,7 @@ def voxel_down(points: np.ndarray, leaf_m: float) -> np.ndarray:
 def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
     """Unit normals oriented toward the sensor at the origin: every surface is seen from its front.
 
-    Computed on a grid of half the radius and shared by the points of a cell: a normal is a
+    Computed on a grid of two thirds of the radius and shared by the points of a cell: a normal is a
     property of the neighbourhood, so finer sampling only costs time.
     """
     ids, n = cell_ids(points, radius_m / 2.0)
@@ -154,14 +154,14 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     landing; walls stand square to the true up, and two of them give it as their cross product.
     """
     rest = points
-    if len(rest) > 6000:  # floors and walls are big: a sample finds them as well
-        rest = rest[np.random.default_rng(seed).choice(len(rest), 6000, replace=False)]
+    if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
+        rest = rest[np.random.default_rng(seed).choice(len(rest), 4000, replace=False)]
     total = len(rest)
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
             break
-        fit = ransac_plane(rest, 0.03, 200, seed + attempt)
+        fit = ransac_plane(rest, 0.03, 150, seed + attempt)
         if fit is None:
             break
         normal, _, inliers = fit
@@ -201,11 +201,16 @@ def fit_plane_lsq(points: np.ndarray) -> tuple:
 
 
 def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> Optional[tuple]:
-    """open3d's RANSAC plane, seeded: (unit normal, d, inlier indices) or None."""
+    """open3d's RANSAC plane, seeded: (unit normal, d, inlier indices) or None.
+
+    Every trial is run (probability 1): open3d's early stop depends on thread timing, and with it
+    the same seed gives different planes from run to run.
+    """
     if len(points) < 3:
         return None
     o3d.utility.random.seed(int(seed))
-    model, inliers = to_o3d(points).segment_plane(distance_m, 3, int(iterations))
+    model, inliers = to_o3d(points).segment_plane(distance_threshold=distance_m, ransac_n=3,
+                                                  num_iterations=int(iterations), probability=1.0)
     model = np.asarray(model, dtype=float)
     norm = np.linalg.norm(model[:3])
     if norm == 0 or len(inliers) < 3:

@@ -175,6 +175,8 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
         cand = np.nonzero(near)[0]
     if len(cand) < fc.min_points:
         return None
+    if len(cand) > 4000:  # a sample pins a plane as well as the whole floor, at a fraction of the cost
+        cand = np.sort(np.random.default_rng(config.seed).choice(cand, 4000, replace=False))
     fit = geo.ransac_plane(g_pts[cand], fc.ransac_distance_m, fc.ransac_iterations, config.seed)
     if fit is None:
         return None
