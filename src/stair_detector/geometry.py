@@ -153,10 +153,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     few centimetres of one inclined plane (the thesis's stair plane), which can outgrow a small
     landing; walls stand square to the true up, and two of them give it as their cross product.
     """
-    rest = points
+    rest, rest_n = points, normals
     if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
-        rest = rest[np.random.default_rng(seed).choice(len(rest), 4000, replace=False)]
+        pick = np.random.default_rng(seed).choice(len(rest), 4000, replace=False)
+        rest, rest_n = rest[pick], rest_n[pick]
     total = len(rest)
+    agreement = []
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
@@ -170,11 +172,16 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if abs(normal[2]) >= cos_tilt:
             lsq, _ = fit_plane_lsq(rest[inliers])
             levels.append(lsq if lsq[2] > 0 else -lsq)
+            agreement.append(float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10)))))
         elif abs(normal[2]) < np.sin(np.radians(30)):
             walls.append(normal)
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
-        rest = rest[keep]
+        rest, rest_n = rest[keep], rest_n[keep]
+    if any(a >= 0.5 for a in agreement):
+        # dense clouds have trustworthy normals: then a real level surface shows them agreeing,
+        # while the stair plane's points face up or forward, never along its normal
+        levels = [lv for lv, a in zip(levels, agreement) if a >= 0.5]
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
