@@ -92,8 +92,28 @@ class Proc:
         self._log.flush()
         return self.log_path.read_text(errors="replace")
 
-    def stop(self, timeout_s: float = 15.0) -> None:
+    def descendants(self) -> list:
+        """PIDs of every process below ours (roslaunch starts its nodes in their own sessions)."""
+        children: dict = {}
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    with open(f"/proc/{entry}/stat") as fh:
+                        ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+                except (OSError, IndexError, ValueError):
+                    continue
+                children.setdefault(ppid, []).append(int(entry))
+        found, todo = [], [self.proc.pid]
+        while todo:
+            for child in children.get(todo.pop(), []):
+                found.append(child)
+                todo.append(child)
+        return found
+
+    def stop(self, timeout_s: float = 25.0) -> None:
+        """SIGINT (roslaunch then stops its nodes, escalating itself), then SIGKILL what is left."""
         if self.proc.poll() is None:
+            below = self.descendants()
             try:
                 os.killpg(self.proc.pid, signal.SIGINT)
                 self.proc.wait(timeout=timeout_s)
@@ -103,6 +123,11 @@ class Proc:
                 except ProcessLookupError:
                     pass
                 self.proc.wait()
+            for pid in below:  # e.g. a rosbag play still waiting for subscribers ignores SIGINT
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
         self._log.close()
 
 
@@ -169,15 +194,32 @@ def ros(ros_master, tmp_path):
         p.stop()
 
 
-def connect(probe: Probe, launch: Proc) -> None:
-    ready = probe("wait_connected", timeout=60.0)
-    assert ready["ok"], f"node not connected: {ready}\n--- roslaunch:\n{launch.output()[-3000:]}"
+def connect(probe: Probe, launch: Proc, timeout_s: float = 90.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ready = probe("wait_connected", timeout=2.0)
+        if ready["ok"]:
+            return
+        text = launch.output()
+        assert "process has died" not in text, f"the node died at start:\n{text[-3000:]}"
+        assert time.monotonic() < deadline, f"node not connected: {ready}\n--- roslaunch:\n{text[-3000:]}"
+
+
+def wait_for(probe: Probe, launch: Proc, stamp, topics, timeout_s: float = ANSWER_TIMEOUT_S) -> dict:
+    """The node's messages with `stamp` on `topics`; gives up early when the node has died."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = probe("wait_for", stamp=list(stamp), topics=list(topics), timeout=2.0)
+        if got["ok"] or time.monotonic() >= deadline:
+            return got
+        text = launch.output()
+        assert "process has died" not in text, f"the node died:\n{text[-3000:]}"
 
 
 def publish_and_wait(probe: Probe, launch: Proc, npz: str, topics, mode="good", stamp=None) -> dict:
     sent = probe("publish", npz=npz, frame=FRAME, mode=mode, **({"stamp": stamp} if stamp else {}))
     assert sent["ok"], sent
-    got = probe("wait_for", stamp=sent["stamp"], topics=list(topics), timeout=ANSWER_TIMEOUT_S)
+    got = wait_for(probe, launch, sent["stamp"], topics)
     assert got["ok"], (f"missing answers for stamp {sent['stamp']}: {got}\n--- roslaunch:\n"
                        f"{launch.output()[-3000:]}")
     got["stamp"] = sent["stamp"]
@@ -556,8 +598,8 @@ def test_replay_bag_gives_the_staircase(ros, tmp_path):
     probe = start_probe()
     launch = start_launch(REPLAY, *config_args(tmp_path), f"bag:={bag}")
     received = {}
-    for stamp in clouds:
-        got = probe("wait_for", stamp=list(stamp), topics=["staircases"], timeout=ANSWER_TIMEOUT_S)
+    for stamp in clouds:  # the first waits for the node to start; the others come 1 s apart
+        got = wait_for(probe, launch, stamp, ["staircases"], ANSWER_TIMEOUT_S if not received else 20.0)
         if got["ok"]:
             received[stamp] = got["found"]["staircases"]["json"]
     assert len(received) >= 2, f"replayed {len(received)} of 3 frames\n{launch.output()[-3000:]}"

@@ -35,10 +35,10 @@ _FIELDS = (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("ring",
 
 def sample_scene(seed: int = 0):
     """The sample recording's scene: an 8-step flight (rise 0.17 m, run 0.29 m, width 1.2 m) with a
-    railing on the right, 5 m ahead and turned a little, in a room with some boxes; `seed` places
+    railing on the right, 3.5 m ahead and turned a little, in a room with some boxes; `seed` places
     the boxes (the flight is the same for every seed)."""
     from stair_detector.simulate import SceneSpec, StairSpec
-    stairs = StairSpec(rise_m=0.17, run_m=0.29, width_m=1.2, steps=8, landing_depth_m=1.5, start_distance_m=5.0,
+    stairs = StairSpec(rise_m=0.17, run_m=0.29, width_m=1.2, steps=8, landing_depth_m=1.5, start_distance_m=3.5,
                        lateral_offset_m=0.3, yaw_deg=8.0, side_walls=False, railing="right",
                        railing_height_m=0.9, railing_posts=True)
     return SceneSpec(kind="ascending", stairs=stairs, room=True, ceiling_height_m=3.0, clutter_boxes=3,

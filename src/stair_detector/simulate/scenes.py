@@ -513,7 +513,9 @@ def build_mesh(spec: SceneSpec) -> SceneMesh:
     placed = 0
     span_lo = lo + 0.3 if spec.room else S[:2, 3] - 6.0
     span_hi = hi - 0.3 if spec.room else S[:2, 3] + 6.0
-    for _ in range(40 * spec.clutter_boxes):
+    # a narrow room may leave no floor for boxes: then there are none
+    room_for_boxes = bool(np.all(span_hi - span_lo > 1.2))
+    for _ in range(40 * spec.clutter_boxes if room_for_boxes else 0):
         if placed >= spec.clutter_boxes:
             break
         sx, sy, sz = rng.uniform(0.3, 1.2), rng.uniform(0.3, 1.0), rng.uniform(0.3, 1.2)
