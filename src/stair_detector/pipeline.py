@@ -350,9 +350,17 @@ def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
     for peak in np.nonzero(hist > max(min_fraction * above.sum(), 50))[0]:
         level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
         xy = g_pts[level, :2]
-        if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0:
+        if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0 and _area_coverage(xy) > 0.3:
             mask |= level
     return mask
+
+
+def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
+    """Share of the bounding box's cells that hold points: a ceiling fills its box, the band of
+    walls at one height (a lidar ring around a room) only rims it."""
+    _, n = geo.cell_ids(xy, cell_m)
+    box = np.prod(np.floor(np.ptp(xy, axis=0) / cell_m) + 1)
+    return n / max(box, 1.0)
 
 
 def _footprint(g_pts: np.ndarray, frame: dict) -> np.ndarray:
