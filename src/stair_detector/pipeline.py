@@ -223,8 +223,11 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
             members[vertical] = (climb @ d) > np.cos(np.radians(12))
             seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45) if box[2] >= 30)
     # the layout of what rises above (or drops below) the floor: a flight is wide across its climb
-    for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)),
-                              (False, p[:, 2] < floor_h - 0.05)):
+    # going down, the flight lies between the robot's level and the lower floor, which may spread
+    # far and wide and would swamp it
+    lower = _lowest_level(p[:, 2], floor_h - 0.05)
+    below = (p[:, 2] < floor_h - 0.05) & (p[:, 2] > (lower + 0.05 if lower is not None else -np.inf))
+    for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)), (False, below)):
         if region.sum() < 30:
             continue
         for members in _clusters_2d(p[region, :2], eps_m=0.3):
@@ -246,6 +249,19 @@ MAX_SEEDS = 12
 # std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
+
+
+def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2):
+    """Height of the strongest level under `below_m` when it holds a good share of those points."""
+    zb = z[z < below_m]
+    if len(zb) < 50:
+        return None
+    lo = zb.min()
+    hist = np.bincount(((zb - lo) / 0.02).astype(np.int64))
+    peak = int(np.argmax(hist))
+    if hist[max(peak - 1, 0):peak + 2].sum() < min_share * len(zb):
+        return None
+    return float(lo + (peak + 0.5) * 0.02)
 
 
 def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
@@ -579,7 +595,10 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         # steps fill the band between the nosing line and the inner corners, one rise deep;
         # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line
         return _reject("points on one line: a ramp")
-    if not _steps_are_flat(s, h, tj, rj, steps):
+    # seen from above, a flight hides its risers: what passes for one is a tread's edge
+    # seen from above a flight shows treads only, as ring arcs whose spread along the climb says
+    # little of their tilt; there the rise lattice check above is the test
+    if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps):
         return _reject("treads not level or risers not upright")  # a ramp fits a fine staircase within the tolerances; its treads are not level
     rise_m = float(np.mean(rises))
     run_m = float(np.mean(runs)) if runs else float(t)
