@@ -60,7 +60,7 @@ class StairsConfig:
     min_step_points: int = _num(8, 1, 10**6, "a step is seen when its tread and riser hold this many points")
     max_rise_deviation_m: float = _num(0.04, 0.001, 0.5, "each step's rise may differ from the mean by this much")
     max_run_deviation_m: float = _num(0.08, 0.001, 1.0, "each step's run may differ from the mean by this much")
-    min_confidence: float = _num(0.25, 0.0, 1.0, "flights fitted with less confidence are not reported")
+    min_confidence: float = _num(0.3, 0.0, 1.0, "flights fitted with less confidence are not reported")
 
 
 @dataclass

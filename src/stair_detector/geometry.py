@@ -158,7 +158,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         pick = np.random.default_rng(seed).choice(len(rest), 4000, replace=False)
         rest, rest_n = rest[pick], rest_n[pick]
     total = len(rest)
-    agreement = []
+    scores = []
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
@@ -172,16 +172,16 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if abs(normal[2]) >= cos_tilt:
             lsq, _ = fit_plane_lsq(rest[inliers])
             levels.append(lsq if lsq[2] > 0 else -lsq)
-            agreement.append(float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10)))))
-        elif abs(normal[2]) < np.sin(np.radians(30)):
-            walls.append(normal)
+            # where normals are good (dense clouds) a real level's points face along it; the stair
+            # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
+            agree = float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10))))
+            scores.append(len(inliers) * (0.2 + agree))
+        elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
+            walls.append(normal)  # only big walls: posts and box sides point anywhere
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
         rest, rest_n = rest[keep], rest_n[keep]
-    if any(a >= 0.5 for a in agreement):
-        # dense clouds have trustworthy normals: then a real level surface shows them agreeing,
-        # while the stair plane's points face up or forward, never along its normal
-        levels = [lv for lv, a in zip(levels, agreement) if a >= 0.5]
+    levels = [lv for _, lv in sorted(zip(scores, levels), key=lambda item: -item[0])]
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -192,10 +192,11 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if wall_up is not None:
             break
     if wall_up is None or wall_up[2] < cos_tilt:
-        return levels[0] if levels else wall_up if wall_up is not None and wall_up[2] >= cos_tilt else None
+        return levels[0] if levels else None
     for level in levels:  # largest first
         if level @ wall_up > np.cos(np.radians(4)):
             return level
+    # no level surface square to the walls: the walls are the better witness
     return wall_up
 
 
