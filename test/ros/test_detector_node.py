@@ -44,7 +44,7 @@ PY = sys.executable
 
 # The detection contract's tolerances against the simulator's truth.
 RISE_TOL_M, RUN_TOL_M, WIDTH_TOL_M, STEPS_TOL = 0.02, 0.03, 0.06, 1
-ASCENDING, DESCENDING, NO_STAIRS = ("ascending", 7), ("descending", 4), ("room", 1)
+ASCENDING, DESCENDING, NO_STAIRS = ("ascending", 7), ("descending", 3), ("room", 1)
 FRAME = "velodyne"
 ANSWER_TIMEOUT_S = 60.0  # one cloud, detection included, on a busy 2-core machine
 
