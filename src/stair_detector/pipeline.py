@@ -616,7 +616,9 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     if not extents:
         return _reject("no step wide enough to measure")
     ext = np.array(extents)
-    lat_lo, lat_hi = float(np.median(ext[:, 0])), float(np.median(ext[:, 1]))
+    # a step seen only in part (occluded, or one ring arc across it) is narrower than the flight:
+    # the outer quartile of the steps' ends, not their median
+    lat_lo, lat_hi = float(np.percentile(ext[:, 0], 25)), float(np.percentile(ext[:, 1], 75))
     width = lat_hi - lat_lo
     if width < cfg.min_width_m:
         return _reject("narrower than min_width_m")
