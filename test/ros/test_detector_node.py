@@ -462,8 +462,14 @@ def test_node_publishes_staircases_with_the_input_header(ros, tmp_path):
         assert 1 in stube["steps"] and max(stube["steps"]) <= stair["steps"] + 1
 
         pose = found["first_step"]
+        # the pose sits exactly on the published first nosing ...
+        published = (np.array(stair["first_nosing_left"]) + np.array(stair["first_nosing_right"])) / 2
+        assert np.linalg.norm(np.array(pose["position"]) - published) < 1e-3, (pose["position"], published)
+        # ... which is near the true one: a flight seen from above shows its landing edge only as
+        # the last ring arcs before the drop, so there the tolerance is wider (bench: descending)
         centre = (np.array(truth.first_nosing_left) + np.array(truth.first_nosing_right)) / 2
-        assert np.linalg.norm(np.array(pose["position"]) - centre) < 0.15, (pose["position"], centre)
+        tolerance_m = 0.15 if truth.direction == "up" else 0.3
+        assert np.linalg.norm(np.array(pose["position"]) - centre) < tolerance_m, (pose["position"], centre)
         axes = quat_axes(pose["orientation"])
         travel = np.array(truth.climb_direction) * (1 if truth.direction == "up" else -1)
         assert angle_deg(axes[:, 0], travel) < 10.0
