@@ -31,6 +31,21 @@ class ProfileFit:
 
 
 @dataclass
+class FlightFrame:
+    """A measured flight in the gravity frame, for the searches that follow it (railing, overlap)."""
+    d: np.ndarray  # unit climb direction, xy
+    lat_dir: np.ndarray  # unit lateral direction, xy (up x d)
+    lat_lo: float  # lateral edges
+    lat_hi: float
+    floor_h: float  # height of the floor the profile is measured from
+    s_first: float  # first and last nosing along d
+    s_last: float
+    h_first: float  # first nosing's height above the floor
+    slope: float  # rise per metre along d of the nosing line
+    left_is_lat_hi: bool  # whether the robot's left edge is lat_hi
+
+
+@dataclass
 class Step:
     index: int  # 1-based, counted from the robot's side
     level_j: int  # tread level index of the step's upper tread (the level its nosing belongs to)

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import geometry as geo
 from .config import Config
-from .flight import NONE, fit_profile, tread_interior
+from .flight import NONE, FlightFrame, fit_profile, tread_interior
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
 
@@ -87,15 +87,16 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         n_c = R.T @ normal_g
         floor_result = Floor(plane=(*n_c, d_g), points=pts[on_floor])
 
-    staircases = []
+    flights = []
     if floor_h is not None:
-        staircases = _find_flights(g_pts, g_nrm, on_floor, floor_h, R, pts, config, timer)
+        flights = _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer)
     else:
         timer.lap("flights")
     if config.railing.enabled:
-        for stair in staircases:
-            find_railings(stair, g_pts, R, config.railing)
+        for stair, frame in flights:
+            find_railings(stair, frame, g_pts, R, config.railing)
     timer.lap("railing")
+    staircases = [stair for stair, _ in flights]
     return DetectionResult(points_in=len(points), runtime_ms=0.0, floor=floor_result, staircases=staircases,
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
 
@@ -295,7 +296,8 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     return out
 
 
-def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, pts, config, timer) -> list:
+def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
+    """[(Staircase, FlightFrame)], the best first."""
     cfg = config.stairs
     z = g_pts[:, 2]
     ceiling = _ceiling_mask(g_pts)
@@ -314,11 +316,11 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, pts, config, timer) -> lis
         if stair is not None:
             fits.append(stair)
     fits.sort(key=lambda item: -item[0])
-    for score, stair, members in fits:
+    for score, stair, members, frame in fits:
         if used[members].mean() > 0.3:
             continue  # the same flight found from another seed
-        used |= _footprint(g_pts, stair._frame)
-        flights.append(stair)
+        used |= _footprint(g_pts, frame)
+        flights.append((stair, frame))
     timer.lap("flights")
     return flights
 
@@ -379,12 +381,12 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
     return n / max(box, 1.0)
 
 
-def _footprint(g_pts: np.ndarray, frame: dict) -> np.ndarray:
+def _footprint(g_pts: np.ndarray, frame: FlightFrame) -> np.ndarray:
     """Points over the ground a flight covers, so that no second flight is found in it."""
-    s = g_pts[:, :2] @ frame["d"]
-    lat = g_pts[:, :2] @ frame["lat_dir"]
-    s_lo, s_hi = sorted((frame["s_first"], frame["s_last"]))
-    return ((s > s_lo - 0.4) & (s < s_hi + 0.4) & (lat > frame["lat_lo"] - 0.2) & (lat < frame["lat_hi"] + 0.2))
+    s = g_pts[:, :2] @ frame.d
+    lat = g_pts[:, :2] @ frame.lat_dir
+    s_lo, s_hi = sorted((frame.s_first, frame.s_last))
+    return (s > s_lo - 0.4) & (s < s_hi + 0.4) & (lat > frame.lat_lo - 0.2) & (lat < frame.lat_hi + 0.2)
 
 
 def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45) -> np.ndarray:
@@ -676,9 +678,8 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
         points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
     )
-    # what the railing search needs, in the gravity frame
-    stair._frame = dict(d=d, lat_dir=lat_dir, lat_lo=lat_lo, lat_hi=lat_hi, floor_h=floor_h,
+    frame = FlightFrame(d=d, lat_dir=lat_dir, lat_lo=lat_lo, lat_hi=lat_hi, floor_h=floor_h,
                         s_first=float(ns_arr[0, 0]), s_last=float(ns_arr[-1, 0]), h_first=float(ns_arr[0, 1]),
                         slope=float(slope_fit), left_is_lat_hi=left_is_lat_hi)
     score = float(len(steps) * 1000 + members.sum())
-    return score, stair, idx[members]
+    return score, stair, idx[members], frame

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import RailingConfig
+from .flight import FlightFrame
 from .result import Railing, Staircase
 
 
@@ -21,21 +22,19 @@ def _covers(values: np.ndarray, lo: float, hi: float, bin_m: float = 0.1) -> flo
     return len(np.unique(idx)) / n
 
 
-def find_railings(stair: Staircase, g_pts: np.ndarray, R: np.ndarray, cfg: RailingConfig) -> None:
+def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np.ndarray,
+                  cfg: RailingConfig) -> None:
     """Fill stair.railings / railing_left / railing_right / railing_height_m in place."""
-    frame = getattr(stair, "_frame", None)
-    if frame is None:
-        return
-    d, lat_dir = frame["d"], frame["lat_dir"]
+    d, lat_dir = frame.d, frame.lat_dir
     s = g_pts[:, :2] @ d
     lat = g_pts[:, :2] @ lat_dir
-    s_lo, s_hi = sorted((frame["s_first"], frame["s_last"]))
+    s_lo, s_hi = sorted((frame.s_first, frame.s_last))
     # height above the nosing line h(s) = h_first + slope * (s - s_first)
-    above = g_pts[:, 2] - (frame["h_first"] + frame["slope"] * (s - frame["s_first"]) + frame["floor_h"])
+    above = g_pts[:, 2] - (frame.h_first + frame.slope * (s - frame.s_first) + frame.floor_h)
     length = max(s_hi - s_lo, 0.3)
     in_span = (s >= s_lo - 0.3) & (s <= s_hi + 0.3)
     found = []
-    for side_is_hi, edge, outward in ((True, frame["lat_hi"], 1.0), (False, frame["lat_lo"], -1.0)):
+    for side_is_hi, edge, outward in ((True, frame.lat_hi, 1.0), (False, frame.lat_lo, -1.0)):
         rel = (lat - edge) * outward  # > 0 outside the flight
         band = in_span & (rel >= -cfg.side_inset_m) & (rel <= cfg.side_margin_m)
         structure = band & (above >= 0.05) & (above <= cfg.height_max_m + 0.15)
@@ -64,7 +63,7 @@ def find_railings(stair: Staircase, g_pts: np.ndarray, R: np.ndarray, cfg: Raili
         rail = np.nonzero(top)[0]
         order = np.argsort(s[rail])
         start_g, end_g = g_pts[rail[order[0]]], g_pts[rail[order[-1]]]
-        is_left = side_is_hi == frame["left_is_lat_hi"]
+        is_left = side_is_hi == frame.left_is_lat_hi
         found.append(Railing(side="left" if is_left else "right", height_m=height, start=tuple(R.T @ start_g),
                              end=tuple(R.T @ end_g), points=(R.T @ g_pts[structure].T).T))
     stair.railings = found
