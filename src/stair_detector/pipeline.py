@@ -250,6 +250,9 @@ MAX_SEEDS = 12
 # std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
+# RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
+# noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
+MAX_LEVEL_RMS_M = 0.015
 
 
 def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2):
@@ -583,7 +586,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     on_steps = np.isin(tj, steps) | np.isin(tj, [j - 1 for j in steps if j - 1 != 0]) | np.isin(rj, steps)
     treads_seen = np.isin(tj, [j for j in steps] + [j - 1 for j in steps if j - 1 != 0])
     level_rms = float(np.sqrt(np.mean((h[treads_seen] - tj[treads_seen] * r) ** 2))) if treads_seen.any() else 0.0
-    if direction == "down" and treads_seen.sum() >= 10 and level_rms > 0.012:
+    if direction == "down" and treads_seen.sum() >= 10 and level_rms > MAX_LEVEL_RMS_M:
         # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
         return _reject("tread heights off the rise lattice: a ramp")
     band_depth = float(np.std(h[on_steps] - s[on_steps] * (r / t)) / r) if on_steps.any() else 0.0
