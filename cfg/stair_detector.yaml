@@ -7,7 +7,7 @@ preprocess:
   max_range_m: 12.0  # points farther from the sensor are dropped
   voxel_leaf_m: 0.02  # voxel grid leaf; 0 disables down-sampling
   normal_radius_m: 0.12  # neighbourhood radius for surface normals
-  normal_max_nn: 24  # at most this many neighbours for a normal
+  normal_max_nn: 12  # at most this many neighbours for a normal
 floor:
   ransac_iterations: 200  # RANSAC iterations for the floor plane (its points are pre-selected by height; the thesis ran 1000 on the whole cloud)
   ransac_distance_m: 0.02  # RANSAC inlier distance for the floor plane
@@ -29,7 +29,7 @@ stairs:
   min_step_points: 8  # a step is seen when its tread and riser hold this many points
   max_rise_deviation_m: 0.04  # each step's rise may differ from the mean by this much
   max_run_deviation_m: 0.08  # each step's run may differ from the mean by this much
-  min_confidence: 0.25  # flights fitted with less confidence are not reported
+  min_confidence: 0.3  # flights fitted with less confidence are not reported
 railing:
   enabled: true  # search for railings beside each flight
   height_min_m: 0.6  # lowest rail height above the nosing line

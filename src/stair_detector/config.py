@@ -31,7 +31,7 @@ class PreprocessConfig:
     max_range_m: float = _num(12.0, 0.1, 1000.0, "points farther from the sensor are dropped")
     voxel_leaf_m: float = _num(0.02, 0.0, 1.0, "voxel grid leaf; 0 disables down-sampling")
     normal_radius_m: float = _num(0.12, 0.01, 2.0, "neighbourhood radius for surface normals")
-    normal_max_nn: int = _num(24, 3, 200, "at most this many neighbours for a normal")
+    normal_max_nn: int = _num(12, 3, 200, "at most this many neighbours for a normal")
 
 
 @dataclass

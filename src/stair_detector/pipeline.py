@@ -314,10 +314,16 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     flights = []
     used = np.zeros(len(g_pts), bool)
     fits = []
+    confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
     for d, lat_box, s_box in seeds:
+        centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
+        if any(_covers_point(frame, centre) for frame in confident):
+            continue
         stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config)
         if stair is not None:
             fits.append(stair)
+            if stair[1].confidence >= 0.7:
+                confident.append(stair[3])
     fits.sort(key=lambda item: -item[0])
     for score, stair, members, frame in fits:
         if used[members].mean() > 0.3:
@@ -382,6 +388,13 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
     _, n = geo.cell_ids(xy, cell_m)
     box = np.prod(np.floor(np.ptp(xy, axis=0) / cell_m) + 1)
     return n / max(box, 1.0)
+
+
+def _covers_point(frame: FlightFrame, xy: np.ndarray, margin_m: float = 0.3) -> bool:
+    s, lat = float(xy @ frame.d), float(xy @ frame.lat_dir)
+    s_lo, s_hi = sorted((frame.s_first, frame.s_last))
+    return (s_lo - margin_m - 0.5 <= s <= s_hi + margin_m + 0.5
+            and frame.lat_lo - margin_m <= lat <= frame.lat_hi + margin_m)
 
 
 def _footprint(g_pts: np.ndarray, frame: FlightFrame) -> np.ndarray:
