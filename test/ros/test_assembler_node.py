@@ -9,13 +9,9 @@ subprocess per test: rospy binds a process to one master, and every test has its
 """
 from __future__ import annotations
 
-import json
 import os
-import queue
-import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,6 +24,9 @@ from stair_detector.config import Config  # noqa: E402
 from stair_detector.io.config_file import dump_config  # noqa: E402
 from stair_detector.io.tilt_recording import load_truth_points, write_tilt_bag  # noqa: E402
 from stair_detector.ros import assembler_node as an  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from processes import Probe, Proc  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -44,68 +43,6 @@ DETECT_TIMEOUT_S = 60.0  # one sweep, detection included, on a busy 2-core machi
 
 # ------------------------------------------------------------------------------------ helpers
 
-class Proc:
-    """A subprocess in its own session, output to a log file, stopped with SIGINT."""
-
-    def __init__(self, args, log: Path, stdin=None):
-        self.log_path = log
-        self._log = open(log, "w")
-        self.proc = subprocess.Popen(args, stdin=stdin, stdout=subprocess.PIPE if stdin else self._log,
-                                     stderr=self._log, start_new_session=True, text=True, env=dict(os.environ))
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def stop(self, timeout_s: float = 15.0) -> None:
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGINT)
-                self.proc.wait(timeout=timeout_s)
-            except (subprocess.TimeoutExpired, ProcessLookupError):
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                self.proc.wait()
-        self._log.close()
-
-
-class Probe(Proc):
-    """Client of assembler_probe.py: one JSON command per line, one 'PROBE {json}' answer each."""
-
-    def __init__(self, tmp_path: Path, *args: str):
-        super().__init__([PY, str(PROBE), *args], tmp_path / "probe.log", stdin=subprocess.PIPE)
-        self.answers: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-        ready = self._next(60.0)
-        assert ready.get("ready"), f"probe did not start: {ready}\n{self.output()}"
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            if line.startswith("PROBE "):
-                self.answers.put(json.loads(line[6:]))
-        self.answers.put({"ok": False, "error": "probe exited"})
-
-    def _next(self, timeout_s: float) -> dict:
-        try:
-            return self.answers.get(timeout=timeout_s)
-        except queue.Empty:
-            return {"ok": False, "error": f"no answer from the probe in {timeout_s} s"}
-
-    def __call__(self, cmd: str, **kwargs) -> dict:
-        self.proc.stdin.write(json.dumps(dict(cmd=cmd, **kwargs)) + "\n")
-        self.proc.stdin.flush()
-        return self._next(float(kwargs.get("timeout", 30.0)) + 30.0)
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        if self.proc.poll() is None:
-            try:
-                self("quit", timeout=1.0)
-                self.proc.wait(timeout=timeout_s)
-            except (OSError, subprocess.TimeoutExpired):
-                pass
-        super().stop(timeout_s)
 
 
 @pytest.fixture
@@ -119,7 +56,7 @@ def ros(ros_master, tmp_path):
         return p
 
     def probe(*args):
-        p = Probe(tmp_path, *args)
+        p = Probe(PROBE, list(args), tmp_path / "probe.log")
         started.append(p)
         return p
 
