@@ -82,6 +82,9 @@ def _locate(stair: dict, truth_mids: np.ndarray, match_radius_m: float, plane_to
     return None
 
 
+MIN_VISIBLE_STEPS = 2  # the detector's default min_steps
+
+
 def _num(v) -> Optional[float]:
     if v is None:
         return None
@@ -101,11 +104,15 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
            "steps_exact": None, "railing_exact": None, "direction_exact": None}
     if not row["is_staircase"]:
         return row
+    # a flight with fewer visible steps than any detector could call a flight (the simulator's
+    # rule: a step is seen with 15 returns on it) is out of sight: finding it is a bonus, missing
+    # it no miss
+    row["in_sight"] = int(gt.get("steps_visible") or 0) >= MIN_VISIBLE_STEPS
     mids = _truth_midpoints(gt)
     located = [(d, i) for i, s in enumerate(stairs)
                if (d := _locate(s, mids, match_radius_m, plane_tolerance_m)) is not None]
     if not located:
-        row["fn"] = 1
+        row["fn"] = int(row["in_sight"])
         return row
     d, best = min(located)
     s = stairs[best]
@@ -134,11 +141,13 @@ def summarize(rows: Iterable[dict]) -> dict:
     """Aggregate evaluate() rows: counts, recall, precision, |error| median / p90, exact rates."""
     rows = list(rows)
     stair_scenes = sum(r["is_staircase"] for r in rows)
+    in_sight = sum(bool(r.get("in_sight")) for r in rows)
     tp = sum(r["tp"] for r in rows)
+    tp_in_sight = sum(r["tp"] for r in rows if r.get("in_sight"))
     fp = sum(r["fp"] for r in rows)
-    out = {"scenes": len(rows), "stair_scenes": stair_scenes, "tp": tp, "fp": fp,
+    out = {"scenes": len(rows), "stair_scenes": stair_scenes, "in_sight": in_sight, "tp": tp, "fp": fp,
            "fn": sum(r["fn"] for r in rows),
-           "recall": tp / stair_scenes if stair_scenes else None,
+           "recall": tp_in_sight / in_sight if in_sight else None,
            "precision": tp / (tp + fp) if tp + fp else None, "errors": {}}
     for key in ERROR_KEYS:
         errs = [r["errors"][key] for r in rows if r["tp"] and r["errors"][key] is not None]
@@ -185,7 +194,7 @@ def check_targets(summary: dict) -> dict:
 
 # ---------------------------------------------------------------------------------------- table
 
-COLUMNS = [("scenes", 6), ("recall", 6), ("prec", 6), ("FP", 4),
+COLUMNS = [("scenes", 6), ("seen", 4), ("recall", 6), ("prec", 6), ("FP", 4),
            ("width cm", 11), ("rise cm", 11), ("run cm", 11), ("slope deg", 11), ("height cm", 11),
            ("steps%", 6), ("rail%", 6), ("dir%", 6)]
 
@@ -205,7 +214,7 @@ def format_row(name: str, s: dict, checks: Optional[dict] = None) -> str:
     def ok(key):
         return c.get(key, {}).get("pass")
 
-    cells = [str(s["scenes"]), _fmt(s["recall"], 1, 2) + _mark(ok("recall")),
+    cells = [str(s["scenes"]), str(s.get("in_sight", "-")), _fmt(s["recall"], 1, 2) + _mark(ok("recall")),
              _fmt(s["precision"], 1, 2) + _mark(ok("precision")), str(s["fp"])]
     for key in ERROR_KEYS:
         e = s["errors"][key]
