@@ -23,6 +23,8 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     The integer coordinates are packed into one int64 so that a 1-D np.unique does the grouping,
     several times faster than np.unique over rows.
     """
+    if len(points) == 0:
+        return np.empty(0, np.int64), 0
     q = np.floor(points / cell_m).astype(np.int64)
     q -= q.min(axis=0)
     span = q.max(axis=0) + 1

@@ -101,6 +101,13 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
 
 
+def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
+    """Each bin plus `side` times its two neighbours; same length as hist, even for one or two bins
+    (np.convolve's "same" mode returns the longer of its inputs)."""
+    padded = np.pad(hist.astype(float), 1)
+    return padded[1:-1] + side * (padded[:-2] + padded[2:])
+
+
 def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
     z = g_pts[:, 2]
@@ -109,7 +116,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
         return None
     lo = z[below].min()
     hist = np.bincount(((z[below] - lo) / 0.01).astype(np.int64))
-    smooth = np.convolve(hist, np.ones(3), mode="same")
+    smooth = _smooth3(hist, 1.0)
     peaks = [i for i in np.argsort(-smooth)[:40] if smooth[i] >= 60]
     chosen = []
     for i in peaks:
@@ -155,7 +162,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     if len(bins) < 2:
         return None
     hist, edges = np.histogram(z[sel], bins=bins)
-    smooth = np.convolve(hist, [0.5, 1.0, 0.5], mode="same")
+    smooth = _smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
     radial = np.hypot(g_pts[:, 0], g_pts[:, 1])
@@ -306,6 +313,9 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     ceiling = _ceiling_mask(g_pts)
     candidates = np.nonzero(~on_floor & ~ceiling & (np.abs(z - floor_h) <= cfg.max_height_m)
                             & (np.abs(z - floor_h) > 0.03))[0]
+    if len(candidates) < cfg.min_step_points * cfg.min_steps:
+        timer.lap("seeds")
+        return []  # nothing stands off the floor
     tall = _tall_structures(g_pts[candidates])
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     is_tall = np.zeros(len(g_pts), bool)

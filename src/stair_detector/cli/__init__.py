@@ -42,3 +42,9 @@ def main(argv=None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # never a traceback at the user unless asked for
+        if args.verbose:
+            raise
+        print(f"stair-detector: internal error: {type(exc).__name__}: {exc} (run with -v for the traceback)",
+              file=sys.stderr)
+        return 1

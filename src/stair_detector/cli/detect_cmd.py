@@ -38,6 +38,12 @@ def run(args) -> int:
             print(f"stair-detector: error: {path}: {exc}", file=sys.stderr)
             failed += 1
             continue
+        except Exception as exc:  # a bug of ours: say so in one line, keep the other files going
+            log.debug("%s", path, exc_info=True)
+            print(f"stair-detector: error: {path}: internal error ({type(exc).__name__}: {exc}); "
+                  "run with -v for the traceback", file=sys.stderr)
+            failed += 1
+            continue
         out = result.to_dict(source=path, frame_id=None, stamp=None)
         sys.stdout.write(json.dumps(out) + "\n")
         sys.stdout.flush()
