@@ -129,15 +129,23 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     its surfaces below the sensor (a sensor looks down onto the floor it stands on).
     """
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
-    plane_up = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
-    if plane_up is not None:
-        return plane_up
+    others: list = []
+    plane_up = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)), others)
     candidates = dominant_axes(normals, rng)
-    if not candidates:
-        return np.array([0.0, 0.0, 1.0])
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
+    if plane_up is not None:
+        # a clearly sharper alternative wins: under the true up the floor, the landing and every
+        # tread collapse to thin height bands; under a stair plane's normal only its nosings do
+        best, best_score = plane_up, level_sharpness(points, plane_up)
+        for alt in others + in_cone:
+            score = level_sharpness(points, alt)
+            if score > 1.3 * best_score:
+                best, best_score = alt, score
+        return best
+    if not candidates:
+        return np.array([0.0, 0.0, 1.0])
     if in_cone:
         return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
@@ -146,8 +154,15 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     return axis if np.median(heights) < 0 else -axis
 
 
+def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01) -> float:
+    """How much the points pile up in thin height bands along `up` (sum of squared bin shares)."""
+    z = points @ up
+    hist = np.bincount(((z - z.min()) / bin_m).astype(np.int64)).astype(float)
+    return float(np.sum((hist / len(z)) ** 2))
+
+
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
-                         tries: int = 8) -> Optional[np.ndarray]:
+                         others: Optional[list] = None, tries: int = 8) -> Optional[np.ndarray]:
     """Up from the largest planes: the floor, checked against the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
@@ -184,6 +199,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         keep[inliers] = False
         rest, rest_n = rest[keep], rest_n[keep]
     levels = [lv for _, lv in sorted(zip(scores, levels), key=lambda item: -item[0])]
+    if others is not None:
+        others.extend(levels)
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -199,6 +216,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if level @ wall_up > np.cos(np.radians(4)):
             return level
     # no level surface square to the walls: the walls are the better witness
+    if others is not None:
+        others.append(wall_up)
     return wall_up
 
 
