@@ -549,6 +549,10 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
     # risers in the order the robot meets them
     steps = list(range(j_lo, j_hi + 1)) if direction == "up" else list(range(j_hi, j_lo - 1, -1))
+    if direction == "up":
+        # a robot already on the flight goes on from the first riser ahead of it (the sensor is
+        # at s = 0): the steps under and behind it are climbed
+        steps = [j for j in steps if a + j * t > 0.0]
     if len(steps) < cfg.min_steps:
         return _reject("%d steps, fewer than min_steps", len(steps))
 
