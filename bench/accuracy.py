@@ -83,6 +83,7 @@ def _locate(stair: dict, truth_mids: np.ndarray, match_radius_m: float, plane_to
 
 
 MIN_VISIBLE_STEPS = 2  # the detector's default min_steps
+MIN_RAILING_HITS = 10  # the detector's default railing.min_points
 
 
 def _num(v) -> Optional[float]:
@@ -125,8 +126,12 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
         row["steps_exact"] = int(s.get("steps") or 0) == int(gt["steps_visible"])
     row["values"]["steps"], row["truth"]["steps"] = s.get("steps"), gt.get("steps_visible")
     if gt.get("railing_left") is not None and gt.get("railing_right") is not None:
-        row["railing_exact"] = (bool(s.get("railing_left")) == bool(gt["railing_left"])
-                                and bool(s.get("railing_right")) == bool(gt["railing_right"]))
+        # a railing no return fell on cannot be found: it counts as absent
+        left = bool(gt["railing_left"]) and (gt.get("railing_left_hits") is None
+                                             or gt["railing_left_hits"] >= MIN_RAILING_HITS)
+        right = bool(gt["railing_right"]) and (gt.get("railing_right_hits") is None
+                                               or gt["railing_right_hits"] >= MIN_RAILING_HITS)
+        row["railing_exact"] = bool(s.get("railing_left")) == left and bool(s.get("railing_right")) == right
     if gt.get("direction") is not None:
         row["direction_exact"] = s.get("direction") == gt["direction"]
     return row

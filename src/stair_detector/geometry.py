@@ -138,9 +138,10 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     if plane_up is not None:
         # a clearly sharper alternative wins: under the true up the floor, the landing and every
         # tread collapse to thin height bands; under a stair plane's normal only its nosings do
-        best, best_score = plane_up, level_sharpness(points, plane_up)
+        sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
+        best, best_score = plane_up, level_sharpness(sample, plane_up)
         for alt in others + in_cone:
-            score = level_sharpness(points, alt)
+            score = level_sharpness(sample, alt)
             if score > 1.3 * best_score:
                 best, best_score = alt, score
         return best

@@ -7,6 +7,8 @@ height.
 """
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from .config import RailingConfig
@@ -20,6 +22,9 @@ def _covers(values: np.ndarray, lo: float, hi: float, bin_m: float = 0.1) -> flo
     idx = np.floor((values - lo) / bin_m).astype(np.int64)
     idx = idx[(idx >= 0) & (idx < n)]
     return len(np.unique(idx)) / n
+
+
+log = logging.getLogger("stair_detector.detect")
 
 
 def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np.ndarray,
@@ -40,6 +45,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         structure = band & (above >= 0.05) & (above <= cfg.height_max_m + 0.15)
         count = int(structure.sum())
         if count < cfg.min_points:
+            log.debug("railing %s: %d returns in the band", outward, count)
             continue
         low = structure & (above < cfg.height_min_m - 0.15)
         if _covers(s[low], s_lo, s_hi) > 0.6 or (band & (above > cfg.height_max_m + 0.3)).sum() > \
@@ -49,16 +55,19 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             wall_rel = float(np.median(rel[low])) if low.any() else float(np.median(rel[structure]))
             structure &= rel < wall_rel - 0.035
             if structure.sum() < 3:
+                log.debug("railing %s: a wall and nothing off it", outward)
                 continue
         along = s[structure]
         lo, hi = np.percentile(along, [5, 95])
         if hi - lo < cfg.min_length_fraction * length:
+            log.debug("railing %s: runs %.2f m of a %.2f m flight", outward, hi - lo, length)
             continue
         top = structure & (above >= cfg.height_min_m - 0.05)
         if top.sum() < 3:
             continue
         height = float(np.median(above[top]))
         if not (cfg.height_min_m <= height <= cfg.height_max_m):
+            log.debug("railing %s: top at %.2f m above the nosings", outward, height)
             continue
         rail = np.nonzero(top)[0]
         order = np.argsort(s[rail])

@@ -356,3 +356,12 @@ def test_other_simulation_errors():
         scan_tilting_urg(mesh, np.eye(4), np.random.default_rng(0), tilt_period_s=10.0, scans_per_sweep=100)
     with pytest.raises(SimulationError, match="n_frames"):
         simulate_drive(room_spec(), 0)
+
+
+def test_railing_hits_tell_a_railing_in_sight_from_one_out_of_it():
+    seen = simulate(random_scene("ascending", 0, "hdl32e"), "hdl32e").truth
+    assert seen.railing_left and seen.railing_right
+    assert seen.railing_left_hits > 10 and seen.railing_right_hits > 10
+    hidden = simulate(random_scene("ascending", 4, "urg04lx"), "urg04lx").truth
+    assert hidden.railing_left and hidden.railing_right  # both railings exist ...
+    assert hidden.railing_left_hits == 0 and hidden.railing_right_hits == 0  # ... and no beam reaches them

@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from .scenes import FLOOR, LANDING, RISER, STAIR_KINDS, TREAD, SceneMesh, transform
+from .scenes import FLOOR, LANDING, POST, RAILING, RISER, STAIR_KINDS, TREAD, SceneMesh, transform
 
 VISIBLE_MIN_HITS = 15  # a step is visible when its tread and riser together got this many returns
 
@@ -57,6 +57,8 @@ class GroundTruth:
     railing_left: Optional[bool] = None
     railing_right: Optional[bool] = None
     railing_height_m: Optional[float] = None
+    railing_left_hits: Optional[int] = None  # returns on the left railing (rail and posts): 0 = out of sight
+    railing_right_hits: Optional[int] = None
     first_nosing_left: Optional[tuple] = None
     first_nosing_right: Optional[tuple] = None
     climb_direction: Optional[tuple] = None  # horizontal unit vector up the flight, cloud frame
@@ -79,6 +81,7 @@ class GroundTruth:
             "visible_height_m": _r(self.visible_height_m),
             "railing_left": self.railing_left, "railing_right": self.railing_right,
             "railing_height_m": _r(self.railing_height_m, 3),
+            "railing_left_hits": self.railing_left_hits, "railing_right_hits": self.railing_right_hits,
             "first_nosing_left": _vec(self.first_nosing_left), "first_nosing_right": _vec(self.first_nosing_right),
             "climb_direction": _vec(self.climb_direction, 5), "up": _vec(self.up, 5),
             "floor_plane": _vec(self.floor_plane, 5),
@@ -173,6 +176,11 @@ def compute_truth(mesh: SceneMesh, sensor: str, sensor_pose_W: np.ndarray, point
     gt.visible_height_m = visible * h
     gt.railing_left = rail_minus if descending else rail_plus
     gt.railing_right = rail_plus if descending else rail_minus
+    on_rail = (labels == RAILING) | (labels == POST)
+    hits_plus = int(np.count_nonzero(on_rail & (pts_F[:, 1] > 0))) if len(points) else 0
+    hits_minus = int(np.count_nonzero(on_rail & (pts_F[:, 1] < 0))) if len(points) else 0
+    gt.railing_left_hits = hits_minus if descending else hits_plus
+    gt.railing_right_hits = hits_plus if descending else hits_minus
     gt.railing_height_m = float(s.railing_height_m) if s.railing != "none" else None
     gt.nosings = nosings
     if nosings:
