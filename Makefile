@@ -6,8 +6,8 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 # Debian's ROS 1 and the system libraries open3d's wheel links against.
 APT_PACKAGES := ros-core python3-rospy python3-rosbag python3-rostest python3-roslaunch \
-	python3-rosnode python3-rostopic python3-sensor-msgs python3-std-msgs python3-std-srvs \
-	python3-geometry-msgs python3-visualization-msgs python3-diagnostic-msgs python3-tf2-ros \
+	python3-rosnode python3-rostopic python3-sensor-msgs python3-std-msgs \
+	python3-geometry-msgs python3-visualization-msgs python3-diagnostic-msgs python3-tf2-ros python3-tf2-msgs python3-genpy \
 	python3-catkin-pkg catkin librostest-dev rosbash libusb-1.0-0 libgomp1 python3-venv
 
 .PHONY: setup test demo bench clean
