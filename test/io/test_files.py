@@ -12,6 +12,16 @@ from stair_detector.io.files import (CloudFileError, LoadedCloud, lzf_decompress
                                      write_npy, write_pcd)
 
 
+
+def assert_one_line_error(path: str, needles) -> None:
+    """read_cloud(path) raises CloudFileError: one line, naming the file and each needle."""
+    with pytest.raises(CloudFileError) as info:
+        read_cloud(path)
+    text = str(info.value)
+    assert path in text and "\n" not in text
+    for needle in needles:
+        assert needle in text, text
+
 def cloud(n=50, seed=0, nan_rows=(3, 20, 41)):
     """Points on a known staircase-ish grid plus extra fields; some rows non-finite in x, y or z."""
     rng = np.random.default_rng(seed)
@@ -249,12 +259,7 @@ PCD_HEAD = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWID
 ])
 def test_pcd_errors(tmp_path, content, needles):
     path = write(tmp_path / "bad.pcd", content)
-    with pytest.raises(CloudFileError) as info:
-        read_cloud(path)
-    text = str(info.value)
-    assert path in text and "\n" not in text
-    for needle in needles:
-        assert needle in text, text
+    assert_one_line_error(path, needles)
 
 
 # --------------------------------------------------------------------------------------- PLY
@@ -338,12 +343,7 @@ def test_ply_written_by_open3d(tmp_path, ascii_):
 ])
 def test_ply_errors(tmp_path, content, needles):
     path = write(tmp_path / "bad.ply", content)
-    with pytest.raises(CloudFileError) as info:
-        read_cloud(path)
-    text = str(info.value)
-    assert path in text and "\n" not in text
-    for needle in needles:
-        assert needle in text, text
+    assert_one_line_error(path, needles)
 
 
 # ---------------------------------------------------------------------------------- XYZ / TXT
@@ -380,12 +380,7 @@ def test_text_points_with_a_header_line(tmp_path):
 ])
 def test_text_errors(tmp_path, content, needles):
     path = write(tmp_path / "bad.xyz", content)
-    with pytest.raises(CloudFileError) as info:
-        read_cloud(path)
-    text = str(info.value)
-    assert path in text and "\n" not in text
-    for needle in needles:
-        assert needle in text, text
+    assert_one_line_error(path, needles)
 
 
 # ---------------------------------------------------------------------------------------- NPY
@@ -442,12 +437,7 @@ def test_write_npy_round_trip(tmp_path):
 def test_npy_errors(tmp_path, array, needles):
     path = str(tmp_path / "bad.npy")
     np.save(path, array, allow_pickle=True)
-    with pytest.raises(CloudFileError) as info:
-        read_cloud(path)
-    text = str(info.value)
-    assert path in text and "\n" not in text
-    for needle in needles:
-        assert needle in text, text
+    assert_one_line_error(path, needles)
 
 
 # ---------------------------------------------------------------------------------- any file
