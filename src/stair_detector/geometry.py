@@ -92,11 +92,11 @@ class AxisCandidate:
     support: int  # normals within the cone
 
 
-_HEMISPHERE = fibonacci_hemisphere(1500)
+_HEMISPHERE = fibonacci_hemisphere(800)  # about 5 deg apart, finer than the 8 deg cone
 
 
 def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float = 8.0,
-                  sample: int = 4000, count: int = 3) -> list:
+                  sample: int = 2000, count: int = 3) -> list:
     """The most populated normal directions (sign folded), strongest first, mutually >= 30 deg apart."""
     if len(normals) == 0:
         return []
