@@ -253,7 +253,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     return [seed[:3] for seed in seeds[:MAX_SEEDS]]
 
 
-MAX_SEEDS = 12
+MAX_SEEDS = 8
 # std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
