@@ -8,7 +8,7 @@ alternating point-to-element assignment and least squares, then read each step o
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -18,7 +18,6 @@ from .config import StairsConfig
 
 @dataclass
 class ProfileFit:
-    direction_xy: np.ndarray  # unit climb direction in the gravity frame's xy plane
     a: float  # position of the virtual nosing 0 (floor level) along the direction
     t: float  # run
     r: float  # rise
@@ -43,18 +42,6 @@ class FlightFrame:
     h_first: float  # first nosing's height above the floor
     slope: float  # rise per metre along d of the nosing line
     left_is_lat_hi: bool  # whether the robot's left edge is lat_hi
-
-
-@dataclass
-class Step:
-    index: int  # 1-based, counted from the robot's side
-    level_j: int  # tread level index of the step's upper tread (the level its nosing belongs to)
-    riser_j: int
-    nosing_s: float
-    nosing_h: float
-    nosing_measured: bool
-    height_measured: bool
-    points: np.ndarray = field(repr=False, default=None)  # indices into the corridor
 
 
 NONE = np.iinfo(np.int32).max
@@ -110,14 +97,6 @@ def _best_band(s, h, weight, tans, window):
     return best
 
 
-def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, qs) -> list:
-    order = np.argsort(values)
-    v, w = values[order], weights[order]
-    cdf = np.cumsum(w)
-    cdf /= cdf[-1]
-    return [float(v[min(np.searchsorted(cdf, q), len(v) - 1)]) for q in qs]
-
-
 def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float):
     """Nearest tread or riser of the polyline for every profile point."""
     jt = np.round(h / r).astype(np.int64)
@@ -146,7 +125,6 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         return None
     tan_a, c0, thickness = init
     r = float(np.clip(thickness / 0.94, cfg.rise_min_m * 0.7, cfg.rise_max_m * 1.2))
-    t = r / tan_a
     # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
     a = -c0 / tan_a
     starts = [(r_try / tan_a, r_try) for r_try in _rise_candidates(h, weight, r, cfg)]
@@ -282,5 +260,5 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
     tread_j = np.where(weight > 0, tread_j, NONE)
     riser_j = np.where(weight > 0, riser_j, NONE)
     score = float(weight[inlier].sum())
-    return ProfileFit(direction_xy=None, a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
+    return ProfileFit(a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
                       score=score, tread_all=tread_all, riser_all=riser_all)

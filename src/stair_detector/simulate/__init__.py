@@ -21,7 +21,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 from .scenes import (KINDS, LABEL_NAMES, RAILINGS, SENSORS, STAIR_KINDS, SceneMesh, SceneSpec, SimulationError,
-                     StairSpec, build_mesh, flight_pose_W, pose, random_scene, scene_from_dict, sensor_pose_W,
+                     StairSpec, build_mesh, flight_pose_W, random_scene, scene_from_dict, sensor_pose_W,
                      transform, validate_spec)
 from .sensors import (HDL32E_COLUMNS, HDL32E_NOISE_M, HDL32E_RANGE_MAX_M, HDL32E_RANGE_MIN_M, HDL32E_VERTICAL_DEG,
                       URG_ANGLE_INCREMENT_RAD, URG_ANGLE_MIN_RAD, URG_BEAMS, URG_RANGE_MAX_M, URG_RANGE_MIN_M,

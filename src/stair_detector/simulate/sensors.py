@@ -6,7 +6,7 @@ along each beam, so the direction of every return is the exact beam direction.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
