@@ -160,7 +160,10 @@ def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> lis
     power = _periodogram(s, weight, runs)
     # like rises, sub-multiples of the run score too: keep the longest run near the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
-    return [float(runs[good[-1]])] if len(good) and power.max() > 0.15 else []
+    if not len(good) or power.max() <= 0.15:
+        return []
+    # ... and the strongest one, in case the longest is a multiple picked up by a repeat
+    return sorted({float(runs[good[-1]]), float(runs[int(np.argmax(power))])})
 
 
 def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsConfig) -> list:
@@ -171,7 +174,7 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     # sub-multiples of the true rise score as well: prefer the largest rise close to the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
     r_period = float(rises[good[-1]]) if len(good) else r0
-    cands = [r0, r_period]
+    cands = [r0, r_period, float(rises[int(np.argmax(power))])]
     return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
 
 
