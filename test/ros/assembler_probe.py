@@ -43,17 +43,13 @@ from stair_detector.assembler import matrix_to_quat  # noqa: E402
 from stair_detector.io.pointcloud2 import decode  # noqa: E402
 from stair_detector.ros.assembler_node import assemble_scans2_class  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from probe_server import serve  # noqa: E402
+
 BEAMS = 683
 ANGLE_MIN = -math.radians(120.0)
 ANGLE_INC = math.radians(240.0 / (BEAMS - 1))
 
-_out_lock = threading.Lock()
-
-
-def answer(obj) -> None:
-    with _out_lock:
-        sys.stdout.write("PROBE " + json.dumps(obj) + "\n")
-        sys.stdout.flush()
 
 
 def _time(t: float) -> rospy.Time:
@@ -207,23 +203,15 @@ def main() -> int:
     args = parser.parse_args(rospy.myargv()[1:])
     rospy.init_node("assembler_probe", anonymous=True, disable_signals=True)
     probe = Probe(args.cloud, args.scan, args.detector)
-    answer({"ok": True, "ready": True})
     names = {"clouds": "clouds_cmd", "staircases": "staircases_cmd", "rosout": "rosout_cmd"}
-    for line in sys.stdin:
-        if not line.strip():
-            continue
-        try:
-            cmd = json.loads(line)
-            name = cmd.pop("cmd")
-            if name == "quit":
-                answer({"ok": True})
-                break
-            fn = getattr(probe, names.get(name, name))
-            if "timeout" not in inspect.signature(fn).parameters:
-                cmd.pop("timeout", None)  # the client's answer timeout only
-            answer(fn(**cmd))
-        except Exception as exc:  # a broken command must not hang the test: answer with the error
-            answer({"ok": False, "error": f"{type(exc).__name__}: {exc}"})
+
+    def command(name: str, arguments: dict) -> dict:
+        fn = getattr(probe, names.get(name, name))
+        if "timeout" not in inspect.signature(fn).parameters:
+            arguments.pop("timeout", None)  # the client's answer timeout only
+        return fn(**arguments)
+
+    serve(command)
     rospy.signal_shutdown("probe done")
     return 0
 

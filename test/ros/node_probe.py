@@ -40,13 +40,9 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from stair_detector.io.pointcloud2 import decode, to_rospy  # noqa: E402
 
-_out_lock = threading.Lock()
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from probe_server import serve  # noqa: E402
 
-
-def answer(obj) -> None:
-    with _out_lock:
-        sys.stdout.write("PROBE " + json.dumps(obj) + "\n")
-        sys.stdout.flush()
 
 
 def _stamp(header) -> list:
@@ -216,27 +212,15 @@ def main() -> int:
     args = parser.parse_args(rospy.myargv()[1:])
     rospy.init_node("node_probe", anonymous=True, disable_signals=True)
     probe = Probe(args.node, args.input)
-    answer({"ok": True, "ready": True})
-    for line in sys.stdin:
-        if not line.strip():
-            continue
-        try:
-            cmd = json.loads(line)
-            name = cmd.pop("cmd")
-            if name == "quit":
-                answer({"ok": True})
-                break
-            if name == "rosout":
-                with probe.lock:
-                    answer({"ok": True, "rosout": list(probe.rosout)})
-                continue
-            if name == "markers":
-                with probe.lock:
-                    answer({"ok": True, "markers": list(probe.seen["markers"])})
-                continue
-            answer(getattr(probe, name)(**cmd))
-        except Exception as exc:  # a broken command must not hang the test: answer with the error
-            answer({"ok": False, "error": f"{type(exc).__name__}: {exc}"})
+
+    def command(name: str, arguments: dict) -> dict:
+        if name in ("rosout", "markers"):
+            with probe.lock:
+                items = probe.rosout if name == "rosout" else probe.seen["markers"]
+                return {"ok": True, name: list(items)}
+        return getattr(probe, name)(**arguments)
+
+    serve(command)
     rospy.signal_shutdown("probe done")
     return 0
 
