@@ -67,6 +67,17 @@ def unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def unit_or_none(v) -> Optional[np.ndarray]:
+    """v as a unit 3-vector, or None when it is missing, not finite or of no length."""
+    if v is None:
+        return None
+    v = np.asarray(v, dtype=float).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        return None
+    n = np.linalg.norm(v)
+    return None if n < 1e-9 else v / n
+
+
 def rotation_to_up(up: np.ndarray) -> np.ndarray:
     """Rotation R with R @ up = +z that keeps the sensor's x axis pointing forward (yaw kept)."""
     z = unit(up)

@@ -21,6 +21,7 @@ rospy = pytest.importorskip("rospy", reason="Debian's rospy is needed: run `make
 
 from std_msgs.msg import Header  # noqa: E402
 
+from stair_detector.assembler import quat_to_matrix  # noqa: E402
 from stair_detector.config import Config, ConfigError  # noqa: E402
 from stair_detector.detect import detect  # noqa: E402
 from stair_detector.io.config_file import dump_config, load_config  # noqa: E402
@@ -148,7 +149,7 @@ def assert_matches_truth(stair: dict, truth) -> None:
 
 
 def quat_axes(q) -> np.ndarray:
-    return dn.rotation_matrix(*q)
+    return quat_to_matrix(q)
 
 
 def rotation_between(a, b) -> np.ndarray:
@@ -195,7 +196,7 @@ def test_gravity_from_tf_rotation():
     # cloud frame pitched 20 deg nose-down relative to the gravity frame (rotation about y)
     a = math.radians(20)
     q = (0.0, math.sin(a / 2), 0.0, math.cos(a / 2))
-    r = dn.rotation_matrix(*q)
+    r = quat_to_matrix(q)
     g = dn.gravity_from_rotation(q)
     np.testing.assert_allclose(r @ g, [0, 0, -1], atol=1e-12)
     np.testing.assert_allclose(dn.gravity_from_rotation((0, 0, 0, 1)), [0, 0, -1])
@@ -444,7 +445,7 @@ def test_gravity_from_tf_and_fallback(ros, tmp_path):
     # The lidar is mounted pitched 15 deg nose-down: tf base_footprint -> velodyne holds the rotation.
     a = math.radians(15)
     q = (0.0, math.sin(a / 2), 0.0, math.cos(a / 2))
-    r = dn.rotation_matrix(*q)  # p_base = r p_cloud
+    r = quat_to_matrix(q)  # p_base = r p_cloud
     frame = sim_frame(*ASCENDING)
     # Level the simulated cloud exactly (its sensor has a small random tilt), then pitch it: rows
     # r^T L p, so that tf's gravity is the truth.

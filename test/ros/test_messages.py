@@ -12,6 +12,7 @@ rospy = pytest.importorskip("rospy", reason="Debian's rospy is needed: run `make
 from std_msgs.msg import Header  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
+from stair_detector.assembler import matrix_to_quat, quat_to_matrix  # noqa: E402
 from stair_detector.io.pointcloud2 import INT32, decode  # noqa: E402
 from stair_detector.result import DetectionResult, Floor, Railing, Staircase  # noqa: E402
 from stair_detector.ros import messages  # noqa: E402
@@ -56,15 +57,6 @@ def _result(*stairs, floor=True) -> DetectionResult:
 
 def _header(secs=1700000000, nsecs=123456789, frame="velodyne") -> Header:
     return Header(stamp=rospy.Time(secs, nsecs), frame_id=frame)
-
-
-def _axes(q):
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def test_json_is_the_contract_with_stamp_and_frame():
@@ -116,7 +108,7 @@ def test_first_step_pose_points_away_along_the_flight(direction):
     np.testing.assert_allclose([p.x, p.y, p.z], centre, atol=1e-9)
     q = pose.pose.orientation
     assert math.isclose(math.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2), 1.0, abs_tol=1e-9)
-    r = _axes((q.x, q.y, q.z, q.w))
+    r = quat_to_matrix((q.x, q.y, q.z, q.w))
     np.testing.assert_allclose(r[:, 2], [0, 0, 1], atol=1e-9)
     # Away from the sensor: the nosing centre lies ahead along x for both directions.
     assert np.dot(r[:, 0], centre) > 0.9 * np.linalg.norm(centre[:2])
@@ -131,9 +123,9 @@ def test_pose_axes_follow_a_tilted_up():
     assert np.linalg.det(r) == pytest.approx(1.0)
     np.testing.assert_allclose(r[:, 2], up)
     assert abs(np.dot(r[:, 0], up)) < 1e-12
-    # quaternion_from_matrix round-trips, also through the other branches of Shepperd's method
+    # the pose's quaternion (matrix_to_quat) round-trips, also through the other branches of Shepperd's method
     for rot in (r, np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])):
-        np.testing.assert_allclose(_axes(messages.quaternion_from_matrix(rot)), rot, atol=1e-12)
+        np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(rot)), rot, atol=1e-12)
 
 
 def test_no_pose_without_staircase():

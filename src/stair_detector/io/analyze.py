@@ -35,6 +35,7 @@ import numpy as np
 from stair_detector import detect as detect_module
 from stair_detector.config import Config
 from stair_detector.errors import StairDetectorError
+from stair_detector.geometry import unit_or_none
 from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, BagError, BagReader, ResultBagWriter, pick_cloud_topic
 
 log = logging.getLogger(__name__)
@@ -232,14 +233,6 @@ def _nosing_centre(s: dict) -> Optional[np.ndarray]:
     return (np.asarray(left, float) + np.asarray(right, float)) / 2.0
 
 
-def _unit(v) -> Optional[np.ndarray]:
-    if v is None:
-        return None
-    a = np.asarray(v, float)
-    n = np.linalg.norm(a)
-    return a / n if n > 1e-9 else None
-
-
 class _Track:
     def __init__(self, track_id: int):
         self.id = track_id
@@ -262,7 +255,7 @@ class _Track:
         if d_rise > 0.04 or d_run > 0.08 or d_width > w_gate:
             return None
         cost = d_rise / 0.04 + d_run / 0.08 + d_width / w_gate
-        a, b = _unit(s.get("climb_direction")), _unit(last.get("climb_direction"))
+        a, b = unit_or_none(s.get("climb_direction")), unit_or_none(last.get("climb_direction"))
         if a is not None and b is not None:
             angle = math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
             if angle > 35.0:

@@ -22,7 +22,6 @@ wait per cloud, default 0.05). A bad parameter is fatal at start (exit code 1, k
 from __future__ import annotations
 
 import collections
-import math
 import re
 import statistics
 import threading
@@ -39,6 +38,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
+from stair_detector.assembler import quat_to_matrix
 from stair_detector.config import Config, ConfigError
 from stair_detector.detect import DetectionError, detect
 from stair_detector.errors import StairDetectorError
@@ -113,23 +113,14 @@ def describe_config_error(exc: Exception) -> str:
     return f"bad parameters: {text}"
 
 
-def rotation_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def gravity_from_rotation(quaternion_xyzw) -> np.ndarray:
     """Gravity in the cloud frame, from the rotation of tf's transform cloud frame -> gravity frame.
 
     tf maps p_gravity = R p_cloud + t; gravity is (0, 0, -1) in the gravity frame, so R^T (0, 0, -1)
     in the cloud frame.
     """
-    r = rotation_matrix(*quaternion_xyzw)
+    q = np.asarray(quaternion_xyzw, dtype=float)
+    r = quat_to_matrix(q) if np.any(q) else np.eye(3)  # tf's all-zero quaternion: no rotation
     return r.T @ np.array([0.0, 0.0, -1.0])
 
 

@@ -17,11 +17,13 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from stair_detector.assembler import matrix_to_quat
+from stair_detector.geometry import unit_or_none
 from stair_detector.io.pointcloud2 import to_rospy
 from stair_detector.result import DetectionResult, Staircase
 
 __all__ = ["stamp_s", "result_dict", "result_json", "staircases_msg", "floor_cloud", "stair_cloud",
-           "travel_direction", "pose_axes", "quaternion_from_matrix", "first_step_pose", "markers",
+           "travel_direction", "pose_axes", "first_step_pose", "markers",
            "delete_all_markers", "marker_update", "MarkerKeys"]
 
 MarkerKeys = Set[Tuple[str, int]]
@@ -80,14 +82,6 @@ def stair_cloud(result: DetectionResult, header: Header) -> PointCloud2:
     return to_rospy(np.concatenate(pts), {"step": np.concatenate(steps).astype(np.int32)}, header)
 
 
-def _unit(v) -> Optional[np.ndarray]:
-    v = np.asarray(v, dtype=float).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        return None
-    n = np.linalg.norm(v)
-    return None if n < 1e-9 else v / n
-
-
 def _nosing_centre(stair: Staircase) -> np.ndarray:
     return (np.asarray(stair.first_nosing_left, float) + np.asarray(stair.first_nosing_right, float)) / 2.0
 
@@ -99,48 +93,24 @@ def travel_direction(stair: Staircase) -> Optional[np.ndarray]:
     way. Without a usable climb_direction, the horizontal-ish direction from the sensor (the frame's
     origin) to the first nosing is used.
     """
-    climb = _unit(stair.climb_direction)
+    climb = unit_or_none(stair.climb_direction)
     if climb is not None:
         return climb if stair.direction != "down" else -climb
-    return _unit(_nosing_centre(stair))
+    return unit_or_none(_nosing_centre(stair))
 
 
 def pose_axes(x_hint, up) -> np.ndarray:
     """Rotation matrix whose columns are x (x_hint made perpendicular to up), y = z cross x, z = up."""
-    z = _unit(up)
+    z = unit_or_none(up)
     if z is None:
         z = np.array([0.0, 0.0, 1.0])
-    x = _unit(x_hint)
+    x = unit_or_none(x_hint)
     if x is not None:
-        x = _unit(x - np.dot(x, z) * z)
+        x = unit_or_none(x - np.dot(x, z) * z)
     if x is None:  # x_hint missing or parallel to up: any horizontal axis will do
-        x = _unit(np.cross([0.0, 1.0, 0.0], z)) if abs(z[1]) < 0.9 else _unit(np.cross(z, [1.0, 0.0, 0.0]))
+        x = unit_or_none(np.cross([0.0, 1.0, 0.0], z)) if abs(z[1]) < 0.9 else unit_or_none(np.cross(z, [1.0, 0.0, 0.0]))
     y = np.cross(z, x)
     return np.column_stack([x, y, z])
-
-
-def quaternion_from_matrix(r: np.ndarray) -> Tuple[float, float, float, float]:
-    """(x, y, z, w) unit quaternion of a proper rotation matrix (Shepperd's method), w >= 0."""
-    r = np.asarray(r, dtype=float)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        q = (
-            (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = (0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = ((r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s)
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return tuple(float(c) for c in q)
 
 
 def first_step_pose(result: DetectionResult, header: Header) -> Optional[PoseStamped]:
@@ -154,7 +124,7 @@ def first_step_pose(result: DetectionResult, header: Header) -> Optional[PoseSta
     centre = _nosing_centre(stair)
     if not np.all(np.isfinite(centre)):
         return None
-    qx, qy, qz, qw = quaternion_from_matrix(pose_axes(travel_direction(stair), result.up))
+    qx, qy, qz, qw = (float(c) for c in matrix_to_quat(pose_axes(travel_direction(stair), result.up)))
     msg = PoseStamped(header=header)
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(c) for c in centre)
     msg.pose.orientation = Quaternion(x=qx, y=qy, z=qz, w=qw)
@@ -207,7 +177,7 @@ def label_text(stair: Staircase) -> str:
 def markers(result: DetectionResult, header: Header) -> MarkerArray:
     """Outline (LINE_STRIP), nosings (LINE_LIST), railings (LINE_LIST) and a label per staircase."""
     out = MarkerArray()
-    up = _unit(result.up)
+    up = unit_or_none(result.up)
     up = np.array([0.0, 0.0, 1.0]) if up is None else up
     for i, stair in enumerate(result.staircases):
         nosings = _nosings(stair)
