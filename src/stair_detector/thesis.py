@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 import open3d as o3d
 
+from . import geometry as geo
 from .config import Config
 from .result import DetectionResult, Floor, Railing, Staircase
 
@@ -36,23 +37,11 @@ RANSAC_CHUNK = 50  # plane RANSAC trials per open3d call (see segment_plane)
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 
-def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
-    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
-
-
 def voxel_grid(points: np.ndarray, leaf_m: float) -> np.ndarray:
     """VoxelGrid: the centroid of the points in each occupied cube of side `leaf_m` (0 = no filter)."""
     if leaf_m <= 0 or len(points) == 0:
         return np.asarray(points, dtype=np.float64)
-    return np.asarray(_cloud(points).voxel_down_sample(leaf_m).points)
-
-
-def _fit_plane(points: np.ndarray) -> np.ndarray:
-    """Least-squares plane (unit normal, d), as PCL's optimizeModelCoefficients does (smallest eigenvector)."""
-    centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    normal = vt[-1]
-    return np.append(normal, -normal @ centroid)
+    return np.asarray(geo.to_o3d(points).voxel_down_sample(leaf_m).points)
 
 
 def _pcl_trials(inlier_fraction: float, sample_size: int, probability: float = PCL_PROBABILITY) -> float:
@@ -76,7 +65,7 @@ def segment_plane(points: np.ndarray, distance_m: float, iterations: int) -> Opt
     n = len(points)
     if n < 3:
         return None
-    cloud = _cloud(points)
+    cloud = geo.to_o3d(points)
     best, done, needed = np.empty(0, np.int64), 0, int(iterations)
     while done < needed:
         trials = min(RANSAC_CHUNK, needed - done)
@@ -88,7 +77,7 @@ def segment_plane(points: np.ndarray, distance_m: float, iterations: int) -> Opt
             needed = min(int(iterations), math.ceil(_pcl_trials(len(best) / n, 3)))
     if len(best) < 3:
         return None
-    plane = _fit_plane(points[best])
+    plane = np.append(*geo.fit_plane_lsq(points[best]))  # PCL optimizeModelCoefficients: smallest eigenvector
     refined = np.flatnonzero(np.abs(points @ plane[:3] + plane[3]) <= distance_m)
     if len(refined) == 0:
         return None
@@ -103,7 +92,7 @@ def statistical_outlier_removal(points: np.ndarray, mean_k: int, stddev_mult: fl
     # PCL's meanK neighbours exclude the point itself, open3d's include it (at distance 0): k + 1
     # scales every mean distance by k / (k + 1), which leaves the selection unchanged.
     # open3d refuses a multiplier of 0, which PCL accepts (keep points at or below the mean).
-    _, kept = _cloud(points).remove_statistical_outlier(nb_neighbors=int(mean_k) + 1,
+    _, kept = geo.to_o3d(points).remove_statistical_outlier(nb_neighbors=int(mean_k) + 1,
                                                         std_ratio=max(float(stddev_mult), 1e-9))
     return points[np.asarray(kept, dtype=np.int64)]
 
@@ -247,7 +236,7 @@ def euclidean_clusters(points: np.ndarray, tolerance_m: float, min_size: int, ma
                 d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2).min()
                 near = d2 <= tol2
             else:
-                near = float(np.min(np.asarray(_cloud(pa).compute_point_cloud_distance(_cloud(pb))))) <= tolerance_m
+                near = float(np.min(np.asarray(geo.to_o3d(pa).compute_point_cloud_distance(geo.to_o3d(pb))))) <= tolerance_m
             if near:
                 parent[ra] = rb
     roots = np.array([find(c) for c in range(len(uniq))])[inverse]
