@@ -63,6 +63,15 @@ def _main_staircase(result, best_record: Optional[dict]):
     return max(result.staircases, key=lambda s: (s.confidence, s.steps))
 
 
+def _stair_points(stair) -> tuple:
+    """(N, 3) stair points and their step numbers (0 where the result carries none)."""
+    pts = np.asarray(stair.points, float).reshape(-1, 3)
+    steps = np.asarray(stair.step_index).reshape(-1)
+    if len(steps) != len(pts):
+        steps = np.zeros(len(pts), int)
+    return pts, steps
+
+
 def _side_profile(ax, result, stair) -> None:
     ax.set_title("side profile (best frame)")
     ax.set_xlabel("along the climb direction [m]")
@@ -75,10 +84,7 @@ def _side_profile(ax, result, stair) -> None:
     climb = _unit(stair.climb_direction)
     up = _unit(result.up)
     lateral = np.cross(up, climb)
-    pts = np.asarray(stair.points, float).reshape(-1, 3)
-    steps = np.asarray(stair.step_index).reshape(-1)
-    if len(steps) != len(pts):
-        steps = np.zeros(len(pts), int)
+    pts, steps = _stair_points(stair)
     if len(pts):
         p, st = _subsample(pts, _MAX_SCATTER, steps)
         sc = ax.scatter(p @ climb, height(p), c=st, cmap="viridis", s=3, linewidths=0, label="stair points")
@@ -138,10 +144,7 @@ def _top_view(ax, result, stair) -> None:
         p = np.asarray(p, float).reshape(-1, 3)
         return p @ fwd, p @ left
 
-    pts = np.asarray(stair.points, float).reshape(-1, 3)
-    steps = np.asarray(stair.step_index).reshape(-1)
-    if len(steps) != len(pts):
-        steps = np.zeros(len(pts), int)
+    pts, steps = _stair_points(stair)
     if len(pts):
         p, st = _subsample(pts, _MAX_SCATTER, steps)
         x, y = xy(p)
