@@ -2,8 +2,6 @@
 or (--bag) a simulated recording."""
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
 from stair_detector.errors import StairDetectorError
@@ -24,12 +22,10 @@ def add_parser(sub) -> None:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    from stair_detector.io.files import write_json
+
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
+        write_json(path, data, indent=2, allow_nan=True)
     except OSError as exc:
         raise StairDetectorError(f"{path}: cannot write the truth ({exc.strerror or exc})") from None
 

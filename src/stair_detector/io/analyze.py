@@ -36,6 +36,8 @@ from stair_detector import detect as detect_module
 from stair_detector.config import Config
 from stair_detector.errors import StairDetectorError
 from stair_detector.geometry import unit_or_none
+from stair_detector.io.files import write_json
+from stair_detector.io.recording import truth_path
 from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, BagError, BagReader, ResultBagWriter, pick_cloud_topic
 
 log = logging.getLogger(__name__)
@@ -392,15 +394,7 @@ def _dumps(data, **kwargs) -> str:
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(_dumps(data, indent=2))
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
-def truth_path(bag_path) -> Path:
-    return Path(str(bag_path) + ".truth.json")
+    write_json(path, finite_or_none(data), indent=2)
 
 
 def load_truth(bag_path) -> Optional[dict]:

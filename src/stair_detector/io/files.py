@@ -9,6 +9,7 @@ naming the file and the problem.
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -591,6 +592,19 @@ def write_pcd(path: Any, xyz: Any, extra: Optional[Mapping[str, Any]] = None, bi
     except OSError as exc:
         raise CloudFileError(f"{path}: cannot write ({exc.strerror or exc})") from None
     return path
+
+
+def write_json(path: Any, data: Any, indent: int = 2, allow_nan: bool = False) -> None:
+    """Write JSON atomically (a .tmp beside it, then renamed), so a reader never sees half a file.
+
+    OSError goes to the caller, which knows what the file is for.
+    """
+    path = str(path)
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=indent, allow_nan=allow_nan)
+        fh.write("\n")
+    os.replace(tmp, path)
 
 
 def write_npy(path: Any, xyz: Any, extra: Optional[Mapping[str, Any]] = None) -> str:

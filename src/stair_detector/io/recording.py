@@ -9,15 +9,14 @@ For sensor "urg04lx" it delegates to `stair_detector.io.tilt_recording.write_til
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from stair_detector.io.bags import POINTCLOUD2, BagError, BagWriter
+from stair_detector.io.files import write_json
 
 CLOUD_TOPIC = "/velodyne_points"
 FRAME_ID = "velodyne"
@@ -31,6 +30,11 @@ VELODYNE_DTYPE = np.dtype({"names": ["x", "y", "z", "intensity", "ring"],
                            "formats": ["<f4", "<f4", "<f4", "<f4", "<u2"],
                            "offsets": [0, 4, 8, 16, 20], "itemsize": 32})
 _FIELDS = (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("ring", 20, 4))  # FLOAT32=7, UINT16=4
+
+
+def truth_path(bag_path) -> Path:
+    """Where a simulated recording's truth lies: `<bag>.truth.json`, beside it."""
+    return Path(str(bag_path) + ".truth.json")
 
 
 def sample_scene(seed: int = 0):
@@ -123,13 +127,9 @@ def write_simulated_bag(path, sensor: str = "hdl32e", seed: int = 0, n_frames: O
         "start_stamp": START_S, "layout": "velodyne_pointcloud XYZIR, point_step 32",
         "spec": spec.to_dict(), "staircase": static, "frames": frames_truth,
     }
-    truth_file = path.with_name(path.name + ".truth.json")
-    tmp = truth_file.with_name(truth_file.name + ".tmp")
+    truth_file = truth_path(path)
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(result, fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, truth_file)
+        write_json(truth_file, result, indent=1)
     except OSError as exc:
         raise BagError(f"{truth_file}: cannot be written ({exc.strerror or exc})") from None
     return result

@@ -18,7 +18,6 @@ simulator's direct 3D cloud of every sweep (base frame, in the bag's scan order)
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Optional
@@ -26,6 +25,8 @@ from typing import Optional
 import numpy as np
 
 from stair_detector.errors import StairDetectorError
+from stair_detector.io.files import write_json
+from stair_detector.io.recording import truth_path
 
 SCAN_TOPIC = "/scan"
 TF_TOPIC = "/tf"
@@ -202,8 +203,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
         "sweeps": info, "points_file": npz.name,
         "spec": spec.to_dict(), "truth": frame_truth.to_dict(),
     }
-    with open(path.with_name(path.name + ".truth.json"), "w") as fh:
-        json.dump(truth, fh, indent=1, allow_nan=False)
+    write_json(truth_path(path), truth, indent=1)
     return truth
 
 
