@@ -36,24 +36,28 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     return inverse, int(inverse.max()) + 1 if len(inverse) else 0
 
 
+def cell_centroids(points: np.ndarray, cell_m: float) -> tuple:
+    """(cell index of every point, centroid of every cell), cells as in cell_ids."""
+    ids, n = cell_ids(points, cell_m)
+    counts = np.bincount(ids, minlength=n).astype(float)
+    dims = points.shape[1]
+    return ids, np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(dims)], axis=1)
+
+
 def voxel_down(points: np.ndarray, leaf_m: float) -> np.ndarray:
     """Centroid of the points in each voxel (PCL's VoxelGrid, without its index overflow)."""
     if leaf_m <= 0 or len(points) == 0:
         return points
-    ids, n = cell_ids(points, leaf_m)
-    counts = np.bincount(ids, minlength=n).astype(float)
-    return np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(3)], axis=1)
+    return cell_centroids(points, leaf_m)[1]
 
 
 def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
     """Unit normals oriented toward the sensor at the origin: every surface is seen from its front.
 
-    Computed on a grid of two thirds of the radius and shared by the points of a cell: a normal is a
+    Computed on a grid of half the radius and shared by the points of a cell: a normal is a
     property of the neighbourhood, so finer sampling only costs time.
     """
-    ids, n = cell_ids(points, radius_m / 2.0)
-    counts = np.bincount(ids, minlength=n).astype(float)
-    centres = np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(3)], axis=1)
+    ids, centres = cell_centroids(points, radius_m / 2.0)
     pcd = to_o3d(centres)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
     cell_normals = np.asarray(pcd.normals)

@@ -2,8 +2,8 @@
 
 Stages (each timed in `DetectionResult.stage_ms`):
 1. preprocess: range crop, voxel grid, normals facing the sensor;
-2. up: given gravity, or the dominant surface orientation, refined on the floor;
-3. floor (`pod`): the strongest horizontal level below the sensor, RANSAC-refined;
+2. up: given gravity, or the largest level plane checked against the walls, refined on all levels;
+3. floor (`pod`): of the horizontal levels below the sensor the one seen nearest it, RANSAC-refined;
 4. seeds: candidate climbing directions from risers (vertical surfaces facing the sensor) and from
    the layout of the points above and below the floor;
 5. flights (`stube`): the tread/riser polyline fitted to each seed's side profile (flight.py),
@@ -277,10 +277,7 @@ def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2):
 
 def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
     """Index arrays of the 2-D clusters of xy; DBSCAN runs on occupied cells, not on every point."""
-    cell = eps_m / 3.0
-    inverse, n = geo.cell_ids(xy, cell)
-    counts = np.bincount(inverse, minlength=n).astype(float)
-    centres = np.stack([np.bincount(inverse, weights=xy[:, k], minlength=n) / counts for k in range(2)], axis=1)
+    inverse, centres = geo.cell_centroids(xy, eps_m / 3.0)
     pcd = geo.to_o3d(np.column_stack([centres, np.zeros(len(centres))]))
     cell_labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=1, print_progress=False))
     labels = cell_labels[inverse]
@@ -327,7 +324,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
     for d, lat_box, s_box in seeds:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
-        if any(_covers_point(frame, centre) for frame in confident):
+        if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
             continue
         stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config)
         if stair is not None:
@@ -338,10 +335,24 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     for score, stair, members, frame in fits:
         if used[members].mean() > 0.3:
             continue  # the same flight found from another seed
-        used |= _footprint(g_pts, frame)
+        used |= _footprint(g_pts[:, :2], frame, 0.4, 0.2)  # so that no second flight is found in it
         flights.append((stair, frame))
     timer.lap("flights")
     return flights
+
+
+def _search_direction(d: np.ndarray, score, span_deg: float) -> np.ndarray:
+    """The unit xy direction within span_deg of d that maximises score(direction): 1 deg steps,
+    then 0.2 deg steps around the best."""
+    best, best_score = d, -np.inf
+    for step_deg, span in ((1.0, span_deg), (0.2, 1.0)):
+        centre = np.arctan2(best[1], best[0])
+        for off in np.radians(np.arange(-span, span + 1e-9, step_deg)):
+            cand = np.array([np.cos(centre + off), np.sin(centre + off)])
+            value = score(cand)
+            if value > best_score:
+                best, best_score = cand, value
+    return best
 
 
 def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: float = 10.0) -> np.ndarray:
@@ -353,20 +364,13 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
     q = xy[use]
     if len(q) < 20:
         return d
-    base = np.arctan2(d[1], d[0])
-    best, best_score = d, -1.0
-    for step_deg in (1.0, 0.2):
-        centre = np.arctan2(best[1], best[0])
-        span = span_deg if step_deg == 1.0 else 1.0
-        for off in np.radians(np.arange(-span, span + 1e-9, step_deg)):
-            cand = np.array([np.cos(centre + off), np.sin(centre + off)])
-            sv = q @ cand
-            hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
-            score = float(np.sum(hist.astype(float) ** 2))
-            if score > best_score:
-                best, best_score = cand, score
-    del base
-    return best
+
+    def sharpness(cand):
+        sv = q @ cand
+        hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
+        return float(np.sum(hist.astype(float) ** 2))
+
+    return _search_direction(d, sharpness, span_deg)
 
 
 def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
@@ -400,19 +404,13 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
     return n / max(box, 1.0)
 
 
-def _covers_point(frame: FlightFrame, xy: np.ndarray, margin_m: float = 0.3) -> bool:
-    s, lat = float(xy @ frame.d), float(xy @ frame.lat_dir)
+def _footprint(xy: np.ndarray, frame: FlightFrame, s_margin_m: float, lat_margin_m: float) -> np.ndarray:
+    """Which of the (N, 2) ground points lie over the flight, its box grown by the margins."""
+    s = xy @ frame.d
+    lat = xy @ frame.lat_dir
     s_lo, s_hi = sorted((frame.s_first, frame.s_last))
-    return (s_lo - margin_m - 0.5 <= s <= s_hi + margin_m + 0.5
-            and frame.lat_lo - margin_m <= lat <= frame.lat_hi + margin_m)
-
-
-def _footprint(g_pts: np.ndarray, frame: FlightFrame) -> np.ndarray:
-    """Points over the ground a flight covers, so that no second flight is found in it."""
-    s = g_pts[:, :2] @ frame.d
-    lat = g_pts[:, :2] @ frame.lat_dir
-    s_lo, s_hi = sorted((frame.s_first, frame.s_last))
-    return (s > s_lo - 0.4) & (s < s_hi + 0.4) & (lat > frame.lat_lo - 0.2) & (lat < frame.lat_hi + 0.2)
+    return ((s > s_lo - s_margin_m) & (s < s_hi + s_margin_m)
+            & (lat > frame.lat_lo - lat_margin_m) & (lat < frame.lat_hi + lat_margin_m))
 
 
 def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45) -> np.ndarray:
@@ -491,16 +489,12 @@ def _steps_are_flat(s, h, tj, rj, steps, max_tread_deg: float = 5.0, max_riser_d
 
 def _align_on_sides(xy: np.ndarray, d: np.ndarray, span_deg: float = 12.0) -> np.ndarray:
     """The direction across which the treads' lateral extent is smallest."""
-    best, best_extent = d, np.inf
-    for step_deg, span in ((1.0, span_deg), (0.2, 1.0)):
-        centre = np.arctan2(best[1], best[0])
-        for off in np.radians(np.arange(-span, span + 1e-9, step_deg)):
-            cand = np.array([np.cos(centre + off), np.sin(centre + off)])
-            lat = xy @ np.array([-cand[1], cand[0]])
-            lo, hi = np.percentile(lat, [1, 99])
-            if hi - lo < best_extent:
-                best, best_extent = cand, hi - lo
-    return best
+
+    def narrowness(cand):
+        lo, hi = np.percentile(xy @ np.array([-cand[1], cand[0]]), [1, 99])
+        return -(hi - lo)
+
+    return _search_direction(d, narrowness, span_deg)
 
 
 def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
