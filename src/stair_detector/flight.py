@@ -211,10 +211,14 @@ def _rise_from_risers(h: np.ndarray, j: np.ndarray) -> Optional[float]:
     return 0.5 * (lo + hi) if hi >= lo else lo
 
 
+def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
+    """A lattice worth refining: within half again of the accepted rise and run ranges."""
+    return 0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m
+
+
 def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[ProfileFit]:
-    inlier = tread_j = riser_j = None
     for _ in range(10):
-        if not (0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m):
+        if not _plausible(r, t, cfg):
             return None
         inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
         tsel = (tread_j != NONE) & (tread_j != 0) & (weight > 0)
@@ -255,7 +259,7 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
         a, t, r = new_a, new_t, new_r
         if converged:
             break
-    if not (0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m):
+    if not _plausible(r, t, cfg):
         return None
     inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
     tread_all, riser_all = tread_j, riser_j

@@ -509,11 +509,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points
 
-    def count(j_tread, j_riser):
-        return int((tj == j_tread).sum() + (rj == j_riser).sum())
-
-    # step j is riser j with the level j above it; the floor (level 0) is a lattice level, so
-    # the flight is the longest run of seen steps that starts or ends beside it
+    # step j is riser j with the level j above it (the floor is level 0)
     def level_seen(j):
         return j == 0 or (tj == j).sum() >= max(min_pts // 2, 3)
 
@@ -559,15 +555,16 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         m = (tj == j) & interior
         return (float(np.median(h[m])), True) if m.sum() >= 3 else (j * r, False)
 
-    def nosing_position(j_riser, j_level):
-        m = rj == j_riser
+    def nosing_position(j):
+        """Nosing j along d: riser j where it was seen, else the front edge of tread j."""
+        m = rj == j
         if m.sum() >= 3:
             return float(np.median(s[m])), True
-        m = tj == j_level
+        m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
             return float(np.percentile(s[m], 2)), True
-        return a + j_riser * t, False
+        return a + j * t, False
 
     levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n
     nosings = []  # (s, h, measured)
@@ -575,7 +572,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     step_extent = []  # the same, with points on walls and posts, which reach the flight's edges
     levels.append(level_height(steps[0] - 1 if direction == "up" else steps[0]))
     for j in steps:
-        pos, ok = nosing_position(j, j)
+        pos, ok = nosing_position(j)
         if direction == "up":
             levels.append(level_height(j))
             nosings.append((pos, levels[-1][0], ok))
@@ -604,8 +601,9 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     steps, rises, runs = steps[:n_ok], rises[:n_ok], runs[:n_ok - 1]
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
-    on_steps = np.isin(tj, steps) | np.isin(tj, [j - 1 for j in steps if j - 1 != 0]) | np.isin(rj, steps)
-    treads_seen = np.isin(tj, [j for j in steps] + [j - 1 for j in steps if j - 1 != 0])
+    # the levels the steps join (the floor excluded) and, with their risers, all the steps' returns
+    treads_seen = np.isin(tj, steps + [j - 1 for j in steps if j - 1 != 0])
+    on_steps = treads_seen | np.isin(rj, steps)
     level_rms = float(np.sqrt(np.mean((h[treads_seen] - tj[treads_seen] * r) ** 2))) if treads_seen.any() else 0.0
     if direction == "down" and treads_seen.sum() >= 10 and level_rms > MAX_LEVEL_RMS_M:
         # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
@@ -621,11 +619,11 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         # steps fill the band between the nosing line and the inner corners, one rise deep;
         # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line
         return _reject("points on one line: a ramp")
-    # seen from above, a flight hides its risers: what passes for one is a tread's edge
-    # seen from above a flight shows treads only, as ring arcs whose spread along the climb says
-    # little of their tilt; there the rise lattice check above is the test
+    # a ramp fits a fine staircase within the tolerances, but its treads are not level. Seen from
+    # above a flight shows treads only, as ring arcs whose spread along the climb says little of
+    # their tilt: there the rise lattice check above is the test
     if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps):
-        return _reject("treads not level or risers not upright")  # a ramp fits a fine staircase within the tolerances; its treads are not level
+        return _reject("treads not level or risers not upright")
     rise_m = float(np.mean(rises))
     run_m = float(np.mean(runs)) if runs else float(t)
     slope_deg = float(np.degrees(np.arctan2(rise_m, run_m)))
@@ -633,7 +631,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
             and cfg.slope_min_deg <= slope_deg <= cfg.slope_max_deg):
         return _reject("rise, run or slope out of range")
 
-    # width: each step's lateral extent, the median over the steps that were well seen
+    # width: each well-seen step's lateral extent, combined below
     extents = []
     for m, m_all in zip(step_members, step_extent):
         if m.sum() >= max(min_pts, 5):
