@@ -136,16 +136,17 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
 
 def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generator,
                 max_sensor_tilt_deg: float) -> np.ndarray:
-    """Up in the cloud frame from the dominant surface orientations.
+    """Up in the cloud frame from the largest planes, else from the dominant surface orientations.
 
-    Robot sensor frames (REP 103) have up near +z even when pitched on stairs, so the strongest
-    axis within `max_sensor_tilt_deg` of +z wins. Camera frames have up anywhere: then the
-    strongest axis is taken (floors and treads dominate a view of stairs), with the sign that puts
-    its surfaces below the sensor (a sensor looks down onto the floor it stands on).
+    Robot sensor frames (REP 103) have up near +z even when pitched on stairs: the largest level
+    plane within `max_sensor_tilt_deg` of +z, checked against the walls, unless another candidate
+    piles the points into clearly sharper height bands; without such a plane, the best supported
+    normal axis in that cone. Camera frames have up anywhere: then the strongest axis is taken
+    (floors and treads dominate a view of stairs), with the sign that puts its surfaces below the
+    sensor (a sensor looks down onto the floor it stands on).
     """
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
-    others: list = []
-    plane_up = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)), others)
+    plane_up, others = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
     candidates = dominant_axes(normals, rng)
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
@@ -178,8 +179,9 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01) -> 
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
-                         others: Optional[list] = None, tries: int = 8) -> Optional[np.ndarray]:
-    """Up from the largest planes: the floor, checked against the walls.
+                         tries: int = 8) -> tuple:
+    """(up or None, every candidate up seen) from the largest planes: the floor, checked against
+    the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
     planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
@@ -215,8 +217,6 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         keep[inliers] = False
         rest, rest_n = rest[keep], rest_n[keep]
     levels = [lv for _, lv in sorted(zip(scores, levels), key=lambda item: -item[0])]
-    if others is not None:
-        others.extend(levels)
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -227,14 +227,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if wall_up is not None:
             break
     if wall_up is None or wall_up[2] < cos_tilt:
-        return levels[0] if levels else None
+        return (levels[0] if levels else None), levels
     for level in levels:  # largest first
         if level @ wall_up > np.cos(np.radians(4)):
-            return level
+            return level, levels
     # no level surface square to the walls: the walls are the better witness
-    if others is not None:
-        others.append(wall_up)
-    return wall_up
+    return wall_up, levels + [wall_up]
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:
