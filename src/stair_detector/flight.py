@@ -97,7 +97,8 @@ def _best_band(s, h, weight, tans, window):
     return best
 
 
-def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float):
+def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float,
+           risers_in_view: bool = True):
     """Nearest tread or riser of the polyline for every profile point."""
     jt = np.round(h / r).astype(np.int64)
     dt = np.abs(h - jt * r)
@@ -109,7 +110,7 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
     dr = np.abs(s - (a + jr * t))
     h_rel = h / r
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
-    dr = np.where(on_riser_span, dr, np.inf)
+    dr = np.where(on_riser_span & risers_in_view, dr, np.inf)
     is_tread = (dt / tol_tread) <= (dr / tol_riser)
     inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
     tread_j = np.where(inlier & is_tread, jt, NONE)
@@ -118,8 +119,12 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
 
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
-                tol_tread: float, tol_riser: float) -> Optional[ProfileFit]:
-    """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level."""
+                tol_tread: float, tol_riser: float, risers_in_view: bool = True) -> Optional[ProfileFit]:
+    """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level.
+
+    A flight seen from above turns its risers away from the sensor: without `risers_in_view` no
+    point is taken for a riser, and the lattice hangs on the treads' nosing edges alone.
+    """
     init = slope_band_init(s, h, weight, cfg)
     if init is None:
         return None
@@ -131,7 +136,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     starts += [(t_try, t_try * tan_a) for t_try in _run_candidates(s, weight, cfg)]
     best = None
     for t_try, r_try in starts:
-        fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser)
+        fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
         if fit is not None and (best is None or fit.score > best.score):
             best = fit
     return best
@@ -178,15 +183,40 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
 
 
-def _tread_edges(s: np.ndarray, tread_j: np.ndarray, weight: np.ndarray, min_points: int = 5) -> list:
-    """(level j, nosing abscissa) of every tread level holding enough points (the floor excluded)."""
+def is_strip(s: np.ndarray, run_m: float) -> bool:
+    """Whether a level's abscissae span a tread's depth at most: seen from above, every tread
+    shows the strip between its nosing and the shadow of the nosing above it, while the floor
+    below the flight spreads far beyond."""
+    lo, hi = np.percentile(s, [5, 95])
+    return hi - lo <= 1.2 * run_m + 0.05
+
+
+def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t: float, tol_m: float,
+                  min_points: int = 5) -> list:
+    """(level j, nosing abscissa, weight) of every tread strip below the floor level.
+
+    A level's strip is all its points, wherever they lie along the climb: assigned to tread spans
+    one run long, even the floor below the flight would look like one.
+    """
+    j = np.round(h / r).astype(np.int64)
+    near = (np.abs(h - j * r) <= tol_m) & (weight > 0) & (j < 0)
     out = []
-    sel = (tread_j != NONE) & (weight > 0) & (tread_j != 0)
-    for j in np.unique(tread_j[sel]):
-        m = sel & (tread_j == j)
-        if m.sum() >= min_points:
-            out.append((int(j), float(np.percentile(s[m], 2))))
+    for level in np.unique(j[near]):
+        m = near & (j == level)
+        if m.sum() >= min_points and is_strip(s[m], t):
+            out.append((int(level), float(np.percentile(s[m], 2)), float(weight[m].sum())))
     return out
+
+
+def _unbroken_weight(strips: list) -> float:
+    """Weight of the longest run of consecutive levels among the (j, nosing, weight) strips."""
+    best = total = 0.0
+    prev = None
+    for j, _, w in sorted(strips):
+        total = total + w if prev is not None and j == prev + 1 else w
+        prev = j
+        best = max(best, total)
+    return float(best)
 
 
 def tread_interior(s: np.ndarray, tread_j: np.ndarray, a: float, t: float, margin_m: float) -> np.ndarray:
@@ -216,14 +246,16 @@ def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
     return 0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m
 
 
-def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[ProfileFit]:
+def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) -> Optional[ProfileFit]:
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
-        inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+        inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
         tsel = (tread_j != NONE) & (tread_j != 0) & (weight > 0)
-        # a riser's ring arc near a tread level is no measure of that level: use tread interiors
-        tsel &= tread_interior(s, tread_j, a, t, tol_riser)
+        if risers_in_view:
+            # a riser's ring arc near a tread level is no measure of that level: use tread interiors
+            # (seen from above, a tread shows only its part by the nosing, and no riser above it)
+            tsel &= tread_interior(s, tread_j, a, t, tol_riser)
         rsel = (riser_j != NONE) & (weight > 0)
         new_r = r
         if tsel.sum() >= 3 and len(np.unique(tread_j[tsel])) >= 2:
@@ -236,7 +268,13 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
                 new_r = bound
         new_a, new_t = a, t
         jr = riser_j[rsel]
-        if rsel.sum() >= 3 and len(np.unique(jr)) >= 2:
+        strips = [] if risers_in_view else _tread_strips(s, h, weight, new_r, t, tol_tread)
+        if len(strips) >= 2:
+            # each tread's nosing is its edge toward the level below, the lowest abscissa of its points
+            js = np.array([j for j, _, _ in strips], float)
+            ss = np.array([e for _, e, _ in strips])
+            new_t, new_a = (float(v) for v in np.polyfit(js, ss, 1))
+        elif rsel.sum() >= 3 and len(np.unique(jr)) >= 2:
             A = np.stack([np.ones(rsel.sum()), jr.astype(float)], axis=1)
             w = np.sqrt(weight[rsel])
             sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
@@ -246,26 +284,24 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
             j0 = int(jr[0])
             new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
         else:
-            edges = _tread_edges(s, tread_j, weight)
-            if len(edges) >= 2:
-                # no risers in sight (a flight seen from its top): each tread's nosing is its
-                # edge toward the level below, the lowest abscissa of its points
-                js = np.array([j for j, _ in edges], float)
-                ss = np.array([e for _, e in edges])
-                new_t, new_a = (float(v) for v in np.polyfit(js, ss, 1))
-            else:
-                new_t = t * new_r / r
+            new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
         a, t, r = new_a, new_t, new_r
         if converged:
             break
     if not _plausible(r, t, cfg):
         return None
-    inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+    inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
     tread_all, riser_all = tread_j, riser_j
     # weightless points (walls) may lie on the polyline, but they are no evidence of a step
     tread_j = np.where(weight > 0, tread_j, NONE)
     riser_j = np.where(weight > 0, riser_j, NONE)
-    score = float(weight[inlier].sum())
+    if risers_in_view:
+        score = float(weight[inlier].sum())
+    else:
+        # the levels at both ends (the landing, the floor below) reward long runs that fit just
+        # them, and a fine rise finds some level within tolerance of any point: only an unbroken
+        # run of tread strips counts
+        score = _unbroken_weight(_tread_strips(s, h, weight, r, t, tol_tread))
     return ProfileFit(a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
                       score=score, tread_all=tread_all, riser_all=riser_all)

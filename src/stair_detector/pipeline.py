@@ -83,7 +83,9 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     on_floor = np.zeros(len(pts), bool)
     if floor is not None:
         normal_g, d_g, on_floor = floor
-        floor_h = -d_g / normal_g[2]
+        # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
+        # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
+        floor_h = float(np.median(g_pts[on_floor, 2]))
         n_c = R.T @ normal_g
         floor_result = Floor(plane=(*n_c, d_g), points=pts[on_floor])
 
@@ -243,7 +245,12 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
             centre = q.mean(axis=0)
             _, evecs = np.linalg.eigh(np.cov((q - centre).T))
             # a flight may be longer than wide or wider than long: both axes are candidates
-            for d in (evecs[:, 0], evecs[:, 1]):
+            axes = [evecs[:, 0], evecs[:, 1]]
+            if not ascending:
+                strip_d = _strip_direction(q, p[region][members, 2] - floor_h, cfg.run_max_m)
+                if strip_d is not None:
+                    axes.insert(0, strip_d)
+            for d in axes:
                 # ascending flights climb away from the sensor; descending ones climb toward it
                 if (d @ centre < 0) == ascending:
                     d = -d
@@ -262,15 +269,17 @@ MIN_BAND_DEPTH = 0.15
 MAX_LEVEL_RMS_M = 0.015
 
 
-def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2):
-    """Height of the strongest level under `below_m` when it holds a good share of those points."""
+def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2, max_under: float = 0.05):
+    """Height of the floor under `below_m`: the strongest level there, when it holds a good share
+    of those points and next to none lie under it (a flight running out of view has no floor
+    below it, and its strongest level is its top tread)."""
     zb = z[z < below_m]
     if len(zb) < 50:
         return None
     lo = zb.min()
     hist = np.bincount(((zb - lo) / 0.02).astype(np.int64))
     peak = int(np.argmax(hist))
-    if hist[max(peak - 1, 0):peak + 2].sum() < min_share * len(zb):
+    if hist[max(peak - 1, 0):peak + 2].sum() < min_share * len(zb) or hist[:max(peak - 1, 0)].sum() > max_under * len(zb):
         return None
     return float(lo + (peak + 0.5) * 0.02)
 
@@ -444,27 +453,22 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     idx, p = idx[sel], p[sel]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None
-    d = _refine_direction(p[:, :2], ~is_tall[idx], d)
-    s = p[:, :2] @ d
     h = p[:, 2] - floor_h
     weight = np.where(is_tall[idx], 0.0, 1.0)
+    # a flight below the robot's level goes down from it, and turns its risers away from the sensor
+    risers_in_view = weight[h > 0.05].sum() >= weight[h < -0.05].sum()
+    if risers_in_view:
+        d = _refine_direction(p[:, :2], weight > 0, d)
+    else:
+        strip_d = _strip_direction(p[weight > 0, :2], h[weight > 0], cfg.run_max_m)
+        if strip_d is not None:
+            d = strip_d if strip_d @ d > 0 else -strip_d
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser)
+    fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view)
     if fit is None:
         return None
-    treads = (fit.tread_j != NONE) & (fit.tread_j != 0)
-    if (fit.riser_j != NONE).sum() < 0.2 * treads.sum() and treads.sum() >= 20:
-        # seen from above, a flight shows treads only, and no riser to align on: align on its
-        # sides instead, which run along the climb and are narrowest seen along it
-        d_new = _align_on_sides(p[treads, :2], d)
-        if d_new @ d < np.cos(np.radians(0.3)):
-            d = d_new
-            s = p[:, :2] @ d
-            refit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser)
-            if refit is not None:
-                fit = refit
-    return _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser)
+    return _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser)
 
 
 def _pooled_slope(x: np.ndarray, y: np.ndarray, groups: np.ndarray, keep: list) -> float:
@@ -487,17 +491,51 @@ def _steps_are_flat(s, h, tj, rj, steps, max_tread_deg: float = 5.0, max_riser_d
     return abs(_pooled_slope(h, s, rj, steps)) <= np.tan(np.radians(max_riser_deg))
 
 
-def _align_on_sides(xy: np.ndarray, d: np.ndarray, span_deg: float = 12.0) -> np.ndarray:
-    """The direction across which the treads' lateral extent is smallest."""
+def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optional[np.ndarray]:
+    """The climb direction of a flight seen from above, along which its tread strips are thinnest.
 
-    def narrowness(cand):
-        lo, hi = np.percentile(xy @ np.array([-cand[1], cand[0]]), [1, 99])
-        return -(hi - lo)
+    Seen from above, each tread shows the strip between its nosing and the shadow of the nosing
+    above it; both edges are lines across the flight. Thin height slices below the floor that are
+    such strips (one run deep at most, and longer than deep) pool their scatter matrices; the
+    pooled matrix's minor axis is the climb, with no lattice fitted yet.
+    """
+    below = h < -0.05
+    slices = np.floor(h[below] / 0.02).astype(np.int64)
+    q = xy[below]
+    pooled, n = np.zeros((2, 2)), 0
+    for k in np.unique(slices):
+        m = slices == k
+        if m.sum() < 10:
+            continue
+        c = q[m] - q[m].mean(axis=0)
+        scatter = c.T @ c
+        evals, evecs = np.linalg.eigh(scatter)
+        minor, major = np.ptp(np.percentile(c @ evecs, [5, 95], axis=0), axis=0)
+        if minor <= 1.2 * max_run_m + 0.05 and major >= 2.0 * minor:
+            pooled += scatter
+            n += int(m.sum())
+    if n < 30:
+        return None
+    return np.linalg.eigh(pooled)[1][:, 0]
 
-    return _search_direction(d, narrowness, span_deg)
+
+def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> tuple:
+    """(lo, hi) of a step across the climb: its own returns' extent, grown over the returns on
+    walls and posts that continue it without a gap (a riser's end meets the wall; a room wall a
+    metre beside the flight is no part of it)."""
+    lo, hi = np.percentile(own, [0.5, 99.5])
+    values = np.sort(with_walls)
+    gaps = np.diff(values) > max_gap_m
+    # the runs of values without a gap; the step spans those that overlap its own extent
+    run_id = np.concatenate([[0], np.cumsum(gaps)])
+    touching = np.unique(run_id[(values >= lo) & (values <= hi)])
+    if len(touching):
+        inside = np.isin(run_id, touching)
+        lo, hi = min(lo, np.percentile(values[inside], 0.5)), max(hi, np.percentile(values[inside], 99.5))
+    return float(lo), float(hi)
 
 
-def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
+def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers."""
     cfg = config.stairs
     p = g_pts[idx]
@@ -535,6 +573,12 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
         return _reject("no run of seen steps")
     # the longest run wins; among equals, the one beside the floor
     j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
+    hidden_riser = None
+    if j_lo - 1 >= 1 and (tj == j_lo - 1).sum() >= min_pts:
+        # a level above the floor stands on a riser, even one hidden under the sensor (a robot
+        # pitched on the flight sees the tread before it, not the step below that)
+        j_lo -= 1
+        hidden_riser = j_lo
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
     # risers in the order the robot meets them
@@ -557,6 +601,8 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
 
     def nosing_position(j):
         """Nosing j along d: riser j where it was seen, else the front edge of tread j."""
+        if j == hidden_riser:
+            return a + j * t, False  # the part of its tread in view need not reach its front edge
         m = rj == j
         if m.sum() >= 3:
             return float(np.median(s[m])), True
@@ -635,8 +681,7 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     extents = []
     for m, m_all in zip(step_members, step_extent):
         if m.sum() >= max(min_pts, 5):
-            lo, hi = np.percentile(lat[m_all | m], [0.5, 99.5])
-            extents.append((lo, hi))
+            extents.append(_reach(lat[m], lat[m_all | m]))
     if not extents:
         return _reject("no step wide enough to measure")
     ext = np.array(extents)
@@ -682,12 +727,21 @@ def _measure(fit, d, idx, g_pts, floor_h, R, config, tol_tread, tol_riser):
     plane = (*normal_c, -float(normal_g @ anchor_g))
 
     climb_c = R.T @ np.append(d, 0.0)
-    inlier_frac = float(members.sum() / max(len(idx), 1))
+    # the share of the corridor's returns that the steps explain. Seen from above, the treads show
+    # as thin strips beside walls seen whole, and the floor below fills the corridor: there only
+    # what lies over the flight counts
+    counted = np.ones(len(idx), bool)
+    if direction == "down":
+        s_lo, s_hi = sorted((nosings[0][0], nosings[-1][0]))
+        counted = (weight > 0) & (s > s_lo - 0.5 * t) & (s < s_hi + 0.5 * t) & (lat >= lat_lo) & (lat <= lat_hi)
+    inlier_frac = float((members & counted).sum() / max(counted.sum(), 1))
     regularity = float(np.exp(-np.std(rises) / 0.02) * (np.exp(-np.std(runs) / 0.04) if runs else 0.8))
     measured = np.mean([ok for _, _, ok in nosings])
     confidence = float(np.clip(min(1.0, len(steps) / 4.0) * (0.4 + 0.6 * regularity) * (0.5 + 0.5 * measured)
                                * min(1.0, 0.3 + inlier_frac), 0.0, 1.0))
 
+    log.debug("%d steps, confidence %.2f (regularity %.2f, nosings measured %.2f, inliers %.2f)", len(steps),
+              confidence, regularity, measured, inlier_frac)
     if confidence < cfg.min_confidence:
         return _reject("confidence below min_confidence")
     stair = Staircase(
