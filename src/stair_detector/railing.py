@@ -1,9 +1,10 @@
 """Railings: structures running along a measured flight at rail height above its nosings.
 
 The search band is placed from the flight's own edges (the thesis hard-coded a box on the right
-side, and its own comment asked for this). A sparse lidar sees a handrail as a few returns on the
-rail and many on its posts, so both count; a side wall is told apart by what it has above rail
-height.
+side, and its own comment asked for this). A railing shows as a rail, returns at one height above
+the nosing line along the flight, or as posts, thin columns standing on the treads (a low tilting
+laser often sees the posts and never the rail). A side wall is told apart by returns all along the
+flight below rail height or by returns above it; a rail mounted on a wall is what stands off its face.
 """
 from __future__ import annotations
 
@@ -15,16 +16,73 @@ from .config import RailingConfig
 from .flight import FlightFrame
 from .result import Railing, Staircase
 
-
-def _covers(values: np.ndarray, lo: float, hi: float, bin_m: float = 0.1) -> float:
-    """Fraction of the bins of [lo, hi] holding at least one value."""
-    n = max(int(np.ceil((hi - lo) / bin_m)), 1)
-    idx = np.floor((values - lo) / bin_m).astype(np.int64)
-    idx = idx[(idx >= 0) & (idx < n)]
-    return len(np.unique(idx)) / n
-
-
 log = logging.getLogger("stair_detector.detect")
+
+BIN_M = 0.05  # along the flight
+# stringers and side boards of the flight itself reach a few centimetres above the nosing line
+LOW_M = 0.15
+# headroom over a flight is 2 m and more: returns higher than this above the nosings are a ceiling
+WALL_TOP_M = 1.9
+RAIL_HALF_M = 0.06  # a rail's returns lie within this of its height (slope error over the flight included)
+WALL_OFFSET_M = 0.035  # a wall rail stands at least this far off the wall's face
+RAIL_RUN_M = 0.3  # a rail is seen unbroken along at least this much; a row of post tops is not
+WALL_RUN_M = 0.4  # below rail height, returns unbroken along this much are a wall
+POST_BINS = 4  # a post seen at an angle, with range noise, spans at most this many bins along the flight
+# a wall seen at grazing incidence shows as slivers, one per azimuth column, of a few returns each
+POST_MIN_RETURNS = 5
+
+
+def _bins(s: np.ndarray) -> np.ndarray:
+    return np.unique(np.floor(s / BIN_M).astype(np.int64))
+
+
+def _extent(s: np.ndarray) -> float:
+    """Length along the flight of the occupied bins (5th to 95th percentile of the bins, so that a
+    densely seen stretch near the sensor weighs no more than a sparse one far away)."""
+    if len(s) == 0:
+        return 0.0
+    b = _bins(s)
+    lo, hi = np.percentile(b, [5, 95])
+    return float(hi - lo + 1) * BIN_M
+
+
+def _runs(s: np.ndarray, gap: int = 0) -> list:
+    """(first, last) bins of the runs of occupied bins, bridging up to `gap` empty bins."""
+    b = _bins(s)
+    if len(b) == 0:
+        return []
+    cuts = np.nonzero(np.diff(b) > gap + 1)[0]
+    starts = np.concatenate([[0], cuts + 1])
+    ends = np.concatenate([cuts, [len(b) - 1]])
+    return [(int(b[i]), int(b[j])) for i, j in zip(starts, ends)]
+
+
+def _rail_line(s: np.ndarray, above: np.ndarray, s_behind: np.ndarray, above_behind: np.ndarray) -> np.ndarray:
+    """Mask of the returns at the rail height seen along the most of the flight.
+
+    Counted in distinct bins along the flight, not in returns, so that a dense patch near the
+    sensor does not outvote a rail seen all along; less the bins of the returns behind a wall's
+    face at that height, so that the wall's range noise in front of it does not pass for a rail.
+    """
+    best, best_n = np.zeros(len(s), bool), 0
+    for c in np.arange(above.min(), above.max() + 0.01, 0.02) if len(above) else []:
+        m = np.abs(above - c) <= RAIL_HALF_M
+        n = len(_bins(s[m])) - len(_bins(s_behind[np.abs(above_behind - c) <= RAIL_HALF_M]))
+        if n > best_n:
+            best, best_n = m, n
+    return best
+
+
+def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> int:
+    """Number of thin columns standing clear of each other, each rising post_min_height_m."""
+    n = 0
+    for first, last in _runs(s):
+        if last - first + 1 > POST_BINS:
+            continue
+        m = (s >= first * BIN_M) & (s < (last + 1) * BIN_M)
+        if m.sum() >= POST_MIN_RETURNS and above[m].max() - above[m].min() >= cfg.post_min_height_m:
+            n += 1
+    return n
 
 
 def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np.ndarray,
@@ -37,45 +95,63 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
     # height above the nosing line h(s) = h_first + slope * (s - s_first)
     above = g_pts[:, 2] - (frame.h_first + frame.slope * (s - frame.s_first) + frame.floor_h)
     length = max(s_hi - s_lo, 0.3)
-    in_span = (s >= s_lo - 0.3) & (s <= s_hi + 0.3)
+    # below its lowest measured nosing the flight goes on down to one rise above its floor: a
+    # sensor standing on the flight sees its railing beside and behind itself
+    h_lo = frame.h_first + frame.slope * (s_lo - frame.s_first)
+    back = max(h_lo - stair.rise_m, 0.0) / frame.slope if frame.slope > 0 else 0.0
+    in_span = (s >= s_lo - 0.3 - back) & (s <= s_hi + 0.3)
+    need = min(cfg.min_length_fraction * length, cfg.min_length_m)
     found = []
     for side_is_hi, edge, outward in ((True, frame.lat_hi, 1.0), (False, frame.lat_lo, -1.0)):
         rel = (lat - edge) * outward  # > 0 outside the flight
         band = in_span & (rel >= -cfg.side_inset_m) & (rel <= cfg.side_margin_m)
-        structure = band & (above >= 0.05) & (above <= cfg.height_max_m + 0.15)
+        structure = band & (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
         count = int(structure.sum())
         if count < cfg.min_points:
             log.debug("railing %s: %d returns in the band", outward, count)
             continue
-        low = structure & (above < cfg.height_min_m - 0.15)
-        if _covers(s[low], s_lo, s_hi) > 0.6 or (band & (above > cfg.height_max_m + 0.3)).sum() > \
-                cfg.max_wall_fraction * count:
-            # a wall: returns all along the flight below rail height. A rail mounted on it stands
-            # a few centimetres off its face.
+        low = structure & (above < cfg.height_min_m - 0.1)
+        # a wall runs on below rail height wherever the band is seen at all; posts leave gaps
+        wall_run = max(((b - a + 1) * BIN_M for a, b in _runs(s[low])), default=0.0)
+        high = band & (above > cfg.height_max_m + 0.3) & (above < WALL_TOP_M)
+        is_wall = wall_run >= WALL_RUN_M or high.sum() > cfg.max_wall_fraction * count
+        if is_wall:
             wall_rel = float(np.median(rel[low])) if low.any() else float(np.median(rel[structure]))
-            structure &= rel < wall_rel - 0.035
-            if structure.sum() < 3:
-                log.debug("railing %s: a wall and nothing off it", outward)
+            cand = structure & (rel < wall_rel - WALL_OFFSET_M)
+            behind = structure & (rel > wall_rel + WALL_OFFSET_M)
+        else:
+            cand = structure
+            behind = np.zeros(len(s), bool)
+        top = cand & (above >= cfg.height_min_m - 0.05)
+        behind &= above >= cfg.height_min_m - 0.05
+        rail_pts = np.zeros(len(s), bool)
+        rail_pts[np.nonzero(top)[0][_rail_line(s[top], above[top], s[behind], above[behind])]] = True
+        height = float(np.median(above[rail_pts])) if rail_pts.any() else None
+        longest = max(((b - a + 1) * BIN_M for a, b in _runs(s[rail_pts], gap=1)), default=0.0)
+        if longest < RAIL_RUN_M or not cfg.height_min_m <= height <= cfg.height_max_m:
+            height = None
+        elif is_wall and rail_pts.sum() < 3 * (behind & (np.abs(above - height) <= RAIL_HALF_M)).sum():
+            # range noise scatters a wall's returns to both sides of its face; a rail stands
+            # on one side only
+            height = None
+        if height is None:
+            low_cand = cand & (above < cfg.height_min_m - 0.05)
+            posts = 0 if is_wall else _posts(s[low_cand], above[low_cand], cfg)
+            if posts < 2:
+                log.debug("railing %s: no rail (longest %.2f m) and %d posts (wall %s)", outward, longest, posts,
+                          is_wall)
                 continue
-        along = s[structure]
-        lo, hi = np.percentile(along, [5, 95])
-        if hi - lo < cfg.min_length_fraction * length:
-            log.debug("railing %s: runs %.2f m of a %.2f m flight", outward, hi - lo, length)
+        if _extent(s[cand]) < need:
+            log.debug("railing %s: runs %.2f m of a %.2f m flight", outward, _extent(s[cand]), length)
             continue
-        top = structure & (above >= cfg.height_min_m - 0.05)
-        if top.sum() < 3:
-            continue
-        height = float(np.median(above[top]))
-        if not (cfg.height_min_m <= height <= cfg.height_max_m):
-            log.debug("railing %s: top at %.2f m above the nosings", outward, height)
-            continue
-        rail = np.nonzero(top)[0]
-        order = np.argsort(s[rail])
-        start_g, end_g = g_pts[rail[order[0]]], g_pts[rail[order[-1]]]
+        pts = np.nonzero(rail_pts if height is not None else cand)[0]
+        order = np.argsort(s[pts])
+        start_g, end_g = g_pts[pts[order[0]]], g_pts[pts[order[-1]]]
         is_left = side_is_hi == frame.left_is_lat_hi
         found.append(Railing(side="left" if is_left else "right", height_m=height, start=tuple(R.T @ start_g),
-                             end=tuple(R.T @ end_g), points=(R.T @ g_pts[structure].T).T))
+                             end=tuple(R.T @ end_g), points=(R.T @ g_pts[cand].T).T))
     stair.railings = found
     stair.railing_left = any(r.side == "left" for r in found)
     stair.railing_right = any(r.side == "right" for r in found)
-    stair.railing_height_m = float(np.mean([r.height_m for r in found])) if found else None
+    heights = [r.height_m for r in found if r.height_m is not None]
+    stair.railing_height_m = float(np.mean(heights)) if heights else None

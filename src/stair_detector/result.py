@@ -38,7 +38,7 @@ class Floor:
 @dataclass
 class Railing:
     side: str  # "left" (+y side of the frame, seen climbing) or "right"
-    height_m: float  # rail top above the nosing line
+    height_m: Optional[float]  # rail top above the nosing line; None when only its posts were seen
     start: Vec3  # rail end points, cloud frame
     end: Vec3
     points: np.ndarray = field(default_factory=_empty_points, repr=False)

@@ -145,3 +145,21 @@ def test_result_contract_keys():
                 "right_edge_distance_m", "railing_left", "railing_right", "railing_height_m", "plane",
                 "climb_direction", "confidence"):
         assert key in stair
+
+
+# railing sides against the truth, a railing with fewer than 10 returns on it counting as absent
+# (bench/accuracy.py): posts only, the rail above the tilting laser's view (URG 5); a rail seen
+# beside and behind a robot pitched on the flight, under a ceiling (HDL 2); a wall rail on one
+# side and a bare wall on the other (HDL descending 21); walls and no rail in view (URG 95)
+@pytest.mark.parametrize("kind,seed,sensor", [("ascending", 5, "urg04lx"), ("pitched", 2, "hdl32e"),
+                                              ("descending", 21, "hdl32e"), ("ascending", 95, "urg04lx")])
+def test_railing_sides(kind, seed, sensor):
+    frame = simulate(random_scene(kind, seed, sensor), sensor)
+    stair = _best(detect(frame.points, Config()))
+    t = frame.truth
+    assert (stair.railing_left, stair.railing_right) == (t.railing_left and t.railing_left_hits >= 10,
+                                                         t.railing_right and t.railing_right_hits >= 10)
+    for rail in stair.railings:
+        assert rail.height_m is None or abs(rail.height_m - t.railing_height_m) < 0.1, rail.height_m
+    if stair.railings:
+        assert stair.railing_height_m is None or abs(stair.railing_height_m - t.railing_height_m) < 0.1

@@ -161,8 +161,8 @@ def _top_view(ax, result, stair) -> None:
             ax.plot(x, y, "-o", color=colour, lw=2, ms=3, label=label)
     for rail in stair.railings:
         x, y = xy(np.array([rail.start, rail.end], float))
-        ax.plot(x, y, "-", color="tab:green", lw=4, alpha=0.7,
-                label=f"railing {rail.side} ({rail.height_m:.2f} m)")
+        height = "posts only" if rail.height_m is None else f"{rail.height_m:.2f} m"
+        ax.plot(x, y, "-", color="tab:green", lw=4, alpha=0.7, label=f"railing {rail.side} ({height})")
         if len(rail.points):
             rp = _subsample(np.asarray(rail.points, float), 1500)[0]
             rx, ry = xy(rp)
