@@ -146,19 +146,24 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     sensor (a sensor looks down onto the floor it stands on).
     """
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
-    plane_up, others = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
+    plane_up, others, walls = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
     candidates = dominant_axes(normals, rng)
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
-    if plane_up is not None:
+    sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
+    if walls:
+        # up stands square to the walls: the sharpest up on that circle is a candidate, the one
+        # that finds the floor when no level plane was big enough to be found
+        others = others + [_sharpest_square_to(sample, walls[0])]
+    if plane_up is not None or walls:
         # a clearly sharper alternative wins: under the true up the floor, the landing and every
         # tread collapse to thin height bands; under a stair plane's normal only its nosings do
-        sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
-        best, best_score = plane_up, level_sharpness(sample, plane_up)
+        best = plane_up if plane_up is not None else others[-1]
+        best_score = level_sharpness(sample, best)
         for alt in others + in_cone:
             score = level_sharpness(sample, alt)
-            if score > 1.3 * best_score:
+            if score > SHARPER * best_score:
                 best, best_score = alt, score
         return best
     if not candidates:
@@ -171,17 +176,62 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     return axis if np.median(heights) < 0 else -axis
 
 
-def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01) -> float:
-    """How much the points pile up in thin height bands along `up` (sum of squared bin shares)."""
-    z = points @ up
+SHARPER = 1.5  # how much sharper than the largest level plane an alternative up must be
+
+
+def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
+    """Share of the points in height bands thinner than a few centimetres along `up`.
+
+    The height histogram's departure from its own running mean: level surfaces make narrow peaks,
+    walls and a stair plane's smeared band make plateaus. A count of points rather than of squared
+    shares, so that thirteen thin treads weigh as much as one floor of as many points.
+    """
+    return _sharpness_of(points @ up, bin_m, window)
+
+
+def _sharpness_of(z: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
     hist = np.bincount(((z - z.min()) / bin_m).astype(np.int64)).astype(float)
-    return float(np.sum((hist / len(z)) ** 2))
+    # "valid" over a padded histogram: "same" would return the window's length for short ones
+    mean = np.convolve(np.pad(hist, window // 2), np.ones(window) / window, mode="valid")
+    return float(np.sum(np.abs(hist - mean)) / len(z))
+
+
+def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarray:
+    """The up square to a wall under which the cloud is sharpest, from the pair it belongs to.
+
+    On the circle of directions square to a side wall lie both the true up, which flattens the
+    floor and the treads, and the climb direction, which flattens the risers: the right-angled
+    pair sharpest in sum holds both. Of the two, up is the one nearer +z.
+    """
+    axis = unit(wall_normal)
+    base = unit_or_none(np.array([0.0, 0.0, 1.0]) - axis[2] * axis)
+    if base is None:
+        return np.array([0.0, 0.0, 1.0])
+    across = np.cross(axis, base)
+    z_base, z_across = points @ base, points @ across
+
+    def pair_score(ang):
+        c, s = np.cos(ang), np.sin(ang)
+        return _sharpness_of(c * z_base + s * z_across) + _sharpness_of(c * z_across - s * z_base)
+
+    best_deg, best = 0.0, -np.inf
+    for step_deg, centre, span in ((2.0, 45.0, 45.0), (0.2, None, 2.0)):
+        centre = best_deg if centre is None else centre
+        for deg in np.arange(centre - span, centre + span + 1e-9, step_deg):
+            score = pair_score(np.radians(deg))
+            if score > best:
+                best_deg, best = float(deg), score
+    ang = np.radians(best_deg)
+    first = np.cos(ang) * base + np.sin(ang) * across
+    second = np.cos(ang) * across - np.sin(ang) * base
+    up = max((first, -first, second, -second), key=lambda v: v[2])
+    return up
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
                          tries: int = 8) -> tuple:
-    """(up or None, every candidate up seen) from the largest planes: the floor, checked against
-    the walls.
+    """(up or None, every candidate up seen, the big walls' normals) from the largest planes: the
+    floor, checked against the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
     planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
@@ -227,12 +277,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if wall_up is not None:
             break
     if wall_up is None or wall_up[2] < cos_tilt:
-        return (levels[0] if levels else None), levels
+        return (levels[0] if levels else None), levels, walls
     for level in levels:  # largest first
         if level @ wall_up > np.cos(np.radians(4)):
-            return level, levels
+            return level, levels, walls
     # no level surface square to the walls: the walls are the better witness
-    return wall_up, levels + [wall_up]
+    return wall_up, levels + [wall_up], walls
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:
