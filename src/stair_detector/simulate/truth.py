@@ -21,7 +21,9 @@ import numpy as np
 
 from .scenes import FLOOR, LANDING, POST, RAILING, RISER, STAIR_KINDS, TREAD, SceneMesh, transform
 
-VISIBLE_MIN_HITS = 15  # a step is visible when its tread and riser together got this many returns
+# a step is visible when its tread and riser together got this many returns: the detector's own
+# rule for a step it has seen (StairsConfig.min_step_points, default 8)
+VISIBLE_MIN_HITS = 8
 
 
 def _r(v, digits=4):
