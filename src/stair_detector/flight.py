@@ -133,6 +133,10 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
     a = -c0 / tan_a
     starts = [(r_try / tan_a, r_try) for r_try in _rise_candidates(h, weight, r, cfg)]
+    if not risers_in_view:
+        # the treads' edges set the run from the first pass; the band's slope, smeared by the
+        # landing and the floor below, can only spoil the start
+        starts = [(float(np.clip(t_try, cfg.run_min_m, cfg.run_max_m)), r_try) for t_try, r_try in starts]
     starts += [(t_try, t_try * tan_a) for t_try in _run_candidates(s, weight, cfg)]
     best = None
     for t_try, r_try in starts:

@@ -49,17 +49,26 @@ def test_ascending_tilting_urg(seed):
     _check(_best(detect(frame.points, Config())), frame.truth)
 
 
-@pytest.mark.parametrize("seed", [2, 3, 11])
+@pytest.mark.parametrize("seed", [2, 3, 10, 11])
 def test_descending_hdl32e_seen_from_the_landing(seed):
     frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e")
     stair = _best(detect(frame.points, Config()))
-    # treads seen from above: one ring arc or two each, so the count is looser
+    # treads seen from above: one ring arc or two each, so width and count are looser
     assert stair.direction == "down"
     assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"]
     assert abs(stair.run_m - frame.truth.run_m) <= TOL["run_m"]
-    assert abs(stair.width_m - frame.truth.width_m) <= 0.16
-    assert abs(stair.steps - frame.truth.steps_visible) <= 5
+    assert abs(stair.width_m - frame.truth.width_m) <= 0.1
+    assert abs(stair.steps - frame.truth.steps_visible) <= 3
     assert np.dot(stair.climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
+
+
+@pytest.mark.parametrize("seed", [6, 7, 8, 11])
+def test_descending_tilting_urg_seen_from_the_landing(seed):
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx")
+    result = detect(frame.points, Config())
+    # up is estimated: the sweep shows the flight's stair plane larger than the landing
+    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 2.0
+    _check(_best(result), frame.truth)
 
 
 @pytest.mark.parametrize("seed", [2, 4, 6])
