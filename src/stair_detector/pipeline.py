@@ -242,12 +242,17 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
             continue
         for members in _clusters_2d(p[region, :2], eps_m=0.3):
             q = p[region][members, :2]
+            hq = p[region][members, 2] - floor_h
             centre = q.mean(axis=0)
-            _, evecs = np.linalg.eigh(np.cov((q - centre).T))
-            # a flight may be longer than wide or wider than long: both axes are candidates
-            axes = [evecs[:, 0], evecs[:, 1]]
+            uphill = _uphill(q, hq) if ascending else None
+            if uphill is not None:
+                axes = [uphill]
+            else:
+                # a flight may be longer than wide or wider than long: both axes are candidates
+                _, evecs = np.linalg.eigh(np.cov((q - centre).T))
+                axes = [evecs[:, 0], evecs[:, 1]]
             if not ascending:
-                strip_d = _strip_direction(q, p[region][members, 2] - floor_h, cfg.run_max_m)
+                strip_d = _strip_direction(q, hq, cfg.run_max_m)
                 if strip_d is not None:
                     axes.insert(0, strip_d)
             for d in axes:
@@ -267,6 +272,21 @@ MIN_BAND_DEPTH = 0.15
 # RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
 # noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
 MAX_LEVEL_RMS_M = 0.015
+
+
+def _uphill(xy: np.ndarray, h: np.ndarray, min_grade: float = 0.1) -> Optional[np.ndarray]:
+    """Unit xy direction in which the points rise, from the plane fitted to their heights, or None
+    when they hardly rise at all.
+
+    Steps and ramps alike rise along their climb, whatever their outline: a flight of three or
+    four treads is about as long as wide, and its principal axes may lie anywhere.
+    """
+    if len(xy) < 10:
+        return None
+    A = np.column_stack([xy - xy.mean(axis=0), np.ones(len(xy))])
+    grad = np.linalg.lstsq(A, h, rcond=None)[0][:2]
+    norm = float(np.linalg.norm(grad))
+    return grad / norm if norm >= min_grade else None
 
 
 def _lowest_level(z: np.ndarray, below_m: float, min_share: float = 0.2, max_under: float = 0.05):
