@@ -152,10 +152,16 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
     sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
+    # each wall is sharp along its own normal, whatever the up: judged without them
+    off_walls = np.ones(len(sample), bool)
+    for normal, offset in walls:
+        off_walls &= np.abs(sample @ normal + offset) > 0.05
+    if off_walls.sum() >= 100:
+        sample = sample[off_walls]
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
         # that finds the floor when no level plane was big enough to be found
-        others = others + [_sharpest_square_to(sample, walls[0])]
+        others = others + [_sharpest_square_to(sample, walls[0][0])]
     if plane_up is not None or walls:
         # a clearly sharper alternative wins: under the true up the floor, the landing and every
         # tread collapse to thin height bands; under a stair plane's normal only its nosings do
@@ -230,7 +236,7 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
                          tries: int = 8) -> tuple:
-    """(up or None, every candidate up seen, the big walls' normals) from the largest planes: the
+    """(up or None, every candidate up seen, the big walls' (normal, d)) from the largest planes: the
     floor, checked against the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
@@ -251,7 +257,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         fit = ransac_plane(rest, 0.03, 150, seed + attempt)
         if fit is None:
             break
-        normal, _, inliers = fit
+        normal, offset, inliers = fit
         if len(inliers) < 0.02 * total:
             break
         if abs(normal[2]) >= cos_tilt:
@@ -262,7 +268,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             agree = float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
         elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
-            walls.append(normal)  # only big walls: posts and box sides point anywhere
+            walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
         rest, rest_n = rest[keep], rest_n[keep]
@@ -270,7 +276,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
-            cross = np.cross(walls[i], walls[j])
+            cross = np.cross(walls[i][0], walls[j][0])
             if np.linalg.norm(cross) > np.sin(np.radians(30)):
                 wall_up = unit(cross) * np.sign(cross[2])
                 break
