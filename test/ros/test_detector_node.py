@@ -373,7 +373,10 @@ def test_node_publishes_staircases_with_the_input_header(ros, tmp_path):
 
         stube = found["stube"]
         assert ["step", INT32, 1] in stube["fields"] and stube["points"] > 0
-        assert 1 in stube["steps"] and max(stube["steps"]) <= stair["steps"] + 1
+        # step k is riser k and the tread above it: going down, step 1's tread is the landing (pod)
+        first_in_stube = 1 if stair["direction"] == "up" else 2
+        assert first_in_stube in stube["steps"] and min(stube["steps"]) >= 1
+        assert max(stube["steps"]) <= stair["steps"]
 
         pose = found["first_step"]
         # the pose sits exactly on the published first nosing ...
