@@ -20,28 +20,38 @@ def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
 def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     """(cell index of every point, number of cells): cells of a regular grid, numbered densely.
 
-    The integer coordinates are packed into one int64 so that a 1-D np.unique does the grouping,
-    several times faster than np.unique over rows.
+    The integer coordinates are packed into one key so that a 1-D sort does the grouping, several
+    times faster than np.unique over rows; the coordinates are worked on as contiguous rows
+    (reductions down the columns of an (N, 3) array are slow), and the key is sorted as int32
+    when it fits, which sorts faster.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
-    q = np.floor(points / cell_m).astype(np.int64)
-    q -= q.min(axis=0)
-    span = q.max(axis=0) + 1
-    key = q[:, 0]
-    for axis in range(1, q.shape[1]):
-        key = key * span[axis] + q[:, axis]
-    _, inverse = np.unique(key, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    return inverse, int(inverse.max()) + 1 if len(inverse) else 0
+    q = np.floor(np.ascontiguousarray(points.T) / cell_m).astype(np.int64)
+    q -= q.min(axis=1, keepdims=True)
+    span = q.max(axis=1) + 1
+    key = q[0]
+    for axis in range(1, len(q)):
+        key *= span[axis]
+        key += q[axis]
+    if np.prod(span.astype(float)) < 2**31:
+        key = key.astype(np.int32)
+    order = np.argsort(key)
+    sorted_key = key[order]
+    starts = np.empty(len(key), bool)
+    starts[0] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=starts[1:])
+    inverse = np.empty(len(key), np.int64)
+    inverse[order] = np.cumsum(starts) - 1
+    return inverse, int(inverse[order[-1]]) + 1
 
 
 def cell_centroids(points: np.ndarray, cell_m: float) -> tuple:
     """(cell index of every point, centroid of every cell), cells as in cell_ids."""
     ids, n = cell_ids(points, cell_m)
     counts = np.bincount(ids, minlength=n).astype(float)
-    dims = points.shape[1]
-    return ids, np.stack([np.bincount(ids, weights=points[:, k], minlength=n) / counts for k in range(dims)], axis=1)
+    columns = np.ascontiguousarray(points.T)
+    return ids, np.stack([np.bincount(ids, weights=c, minlength=n) / counts for c in columns], axis=1)
 
 
 def voxel_down(points: np.ndarray, leaf_m: float) -> np.ndarray:
