@@ -70,11 +70,14 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
 def _best_band(s, h, weight, tans, window):
     best = None
     k = int(window / 0.01)
+    # weightless points only set where the histogram starts and ends: bin the others alone
+    pos = weight > 0
+    s_pos, h_pos, w_pos = s[pos], h[pos], weight[pos]
     for tan_a in tans:
         c = h - s * tan_a
         lo = c.min()
-        bins = ((c - lo) / 0.01).astype(np.int64)
-        hist = np.bincount(bins, weights=weight)
+        bins = ((h_pos - s_pos * tan_a - lo) / 0.01).astype(np.int64)
+        hist = np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1)
         csum = np.concatenate([[0.0], np.cumsum(hist)])
         if len(hist) <= k:
             inside, start = csum[-1], 0
@@ -99,21 +102,22 @@ def _best_band(s, h, weight, tans, window):
 
 def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float):
     """Nearest tread or riser of the polyline for every profile point."""
-    jt = np.round(h / r).astype(np.int64)
+    # lattice indices as integral floats, cast once at the end: the arithmetic takes no int casts
+    h_rel = h / r
+    jt = np.round(h_rel)
     dt = np.abs(h - jt * r)
     # a tread j spans s in [a + j t, a + (j + 1) t]
     s_rel = (s - a) / t
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
     dt = np.where(on_tread_span, dt, np.inf)
-    jr = np.round(s_rel).astype(np.int64)
+    jr = np.round(s_rel)
     dr = np.abs(s - (a + jr * t))
-    h_rel = h / r
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
     dr = np.where(on_riser_span, dr, np.inf)
     is_tread = (dt / tol_tread) <= (dr / tol_riser)
     inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
-    tread_j = np.where(inlier & is_tread, jt, NONE)
-    riser_j = np.where(inlier & ~is_tread, jr, NONE)
+    tread_j = np.where(inlier & is_tread, jt, NONE).astype(np.int64)
+    riser_j = np.where(inlier & ~is_tread, jr, NONE).astype(np.int64)
     return inlier, tread_j, riser_j
 
 
@@ -202,9 +206,10 @@ def _rise_from_risers(h: np.ndarray, j: np.ndarray) -> Optional[float]:
     risers the bounds close in on r even when each riser holds only two or three ring arcs.
     """
     up = j >= 1
-    if up.sum() < 3 or len(np.unique(j[up])) < 2:
+    h, j = h[up], j[up]
+    if len(j) < 3 or j.min() == j.max():
         return None
-    h, j = h[up], j[up].astype(float)
+    j = j.astype(float)
     lo = float(np.max(h / j))
     upper = j >= 2
     hi = float(np.min(h[upper] / (j[upper] - 1))) if upper.any() else lo
@@ -217,17 +222,22 @@ def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
 
 
 def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[ProfileFit]:
+    # weightless points take no part in the lattice: it is refined on the others alone, and
+    # all points are assigned once at the end
+    all_s, all_h, all_weight = s, h, weight
+    s, h, weight = s[weight > 0], h[weight > 0], weight[weight > 0]
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
-        inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
-        tsel = (tread_j != NONE) & (tread_j != 0) & (weight > 0)
+        _, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+        tsel = (tread_j != NONE) & (tread_j != 0)
         # a riser's ring arc near a tread level is no measure of that level: use tread interiors
         tsel &= tread_interior(s, tread_j, a, t, tol_riser)
-        rsel = (riser_j != NONE) & (weight > 0)
+        rsel = riser_j != NONE
         new_r = r
-        if tsel.sum() >= 3 and len(np.unique(tread_j[tsel])) >= 2:
-            jt = tread_j[tsel].astype(float)
+        levels = tread_j[tsel]
+        if len(levels) >= 3 and levels.min() != levels.max():
+            jt = levels.astype(float)
             w = weight[tsel]
             new_r = float(np.sum(w * jt * h[tsel]) / np.sum(w * jt * jt))
         else:
@@ -236,12 +246,12 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
                 new_r = bound
         new_a, new_t = a, t
         jr = riser_j[rsel]
-        if rsel.sum() >= 3 and len(np.unique(jr)) >= 2:
-            A = np.stack([np.ones(rsel.sum()), jr.astype(float)], axis=1)
+        if len(jr) >= 3 and jr.min() != jr.max():
+            A = np.stack([np.ones(len(jr)), jr.astype(float)], axis=1)
             w = np.sqrt(weight[rsel])
             sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
-        elif rsel.sum() >= 3:
+        elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
             new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
@@ -261,11 +271,11 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
             break
     if not _plausible(r, t, cfg):
         return None
-    inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser)
+    inlier, tread_j, riser_j = assign(all_s, all_h, a, t, r, tol_tread, tol_riser)
     tread_all, riser_all = tread_j, riser_j
     # weightless points (walls) may lie on the polyline, but they are no evidence of a step
-    tread_j = np.where(weight > 0, tread_j, NONE)
-    riser_j = np.where(weight > 0, riser_j, NONE)
-    score = float(weight[inlier].sum())
+    tread_j = np.where(all_weight > 0, tread_j, NONE)
+    riser_j = np.where(all_weight > 0, riser_j, NONE)
+    score = float(all_weight[inlier].sum())
     return ProfileFit(a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
                       score=score, tread_all=tread_all, riser_all=riser_all)
