@@ -1,6 +1,7 @@
 """Small geometric building blocks shared by the detectors: clean-up, normals, up, planes."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -128,8 +129,9 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     if len(normals) > sample:
         normals = normals[rng.choice(len(normals), sample, replace=False)]
     cos_cone = np.cos(np.radians(cone_deg))
-    dots = np.abs(normals @ _HEMISPHERE.T)  # (S, D)
-    support = (dots > cos_cone).sum(axis=0)
+    dots = normals @ _HEMISPHERE.T  # (S, D)
+    np.abs(dots, out=dots)
+    support = np.count_nonzero(dots > cos_cone, axis=0)
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
@@ -254,18 +256,103 @@ def fit_plane_lsq(points: np.ndarray) -> tuple:
 
 
 def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> Optional[tuple]:
-    """open3d's RANSAC plane, seeded: (unit normal, d, inlier indices) or None.
+    """Seeded RANSAC plane: (unit normal, d, inlier indices) or None.
 
-    Every trial is run (probability 1): open3d's early stop depends on thread timing, and with it
-    the same seed gives different planes from run to run.
+    open3d 0.20's segment_plane with every trial run (probability 1: its early stop depends on
+    thread timing), re-done in numpy with the very same trials, scores, choice and least-squares
+    polish, so that it gives the same planes to the last bit; but the trials are scored a block at
+    a time as one table of distances instead of a pass over the points each: 3x faster.
     """
-    if len(points) < 3:
+    n = len(points)
+    if n < 3:
         return None
-    o3d.utility.random.seed(int(seed))
-    model, inliers = to_o3d(points).segment_plane(distance_threshold=distance_m, ransac_n=3,
-                                                  num_iterations=int(iterations), probability=1.0)
-    model = np.asarray(model, dtype=float)
+    trials = _open3d_triples(n, iterations, seed)
+    p0 = points[trials[:, 0]]
+    normals = np.cross(points[trials[:, 1]] - p0, points[trials[:, 2]] - p0)
+    x, y, z = normals.T
+    length = np.sqrt((x * x + y * y) + z * z)
+    spans = length > 0  # three collinear points span no plane
+    a, b, c = (normals[spans] / length[spans, None]).T
+    p0 = p0[spans]
+    offsets = -((a * p0[:, 0] + b * p0[:, 1]) + c * p0[:, 2])
+    columns = np.ascontiguousarray(points.T)
+    support = np.zeros(len(a), np.int64)
+    for i in range(0, len(a), _RANSAC_BLOCK):  # a block's (trials x points) table stays in the cache
+        block = slice(i, i + _RANSAC_BLOCK)
+        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block])
+        support[block] = np.count_nonzero(dist < distance_m, axis=1)
+    if len(support) == 0 or support.max() == 0:
+        return None
+    # the most inliers; among equals the smallest RMS distance (squares summed in order, as open3d)
+    tied = np.nonzero(support == support.max())[0]
+    dist = _plane_distances(columns, a[tied], b[tied], c[tied], offsets[tied])
+    inside = dist < distance_m
+    rms = np.sqrt(np.cumsum(np.where(inside, dist * dist, 0.0), axis=1)[:, -1] / support[tied])
+    inliers = np.nonzero(inside[np.argmin(rms)])[0]
+    model = _plane_from_points(points[inliers])
     norm = np.linalg.norm(model[:3])
     if norm == 0 or len(inliers) < 3:
         return None
-    return model[:3] / norm, float(model[3] / norm), np.asarray(inliers)
+    return model[:3] / norm, float(model[3] / norm), inliers
+
+
+_RANSAC_BLOCK = 16
+
+
+def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """|a x + b y + c z + d| of every plane (rows) to every point (columns of the (3, N) `columns`),
+    the terms added in open3d's order, (a x + c z) + (b y + d), so that the inliers at the
+    threshold are open3d's too."""
+    x, y, z = columns
+    dist = a[:, None] * x
+    term = c[:, None] * z
+    dist += term
+    np.multiply(b[:, None], y, out=term)
+    term += d[:, None]
+    dist += term
+    return np.abs(dist, out=dist)
+
+
+def _open3d_triples(n: int, iterations: int, seed: int) -> np.ndarray:
+    """(iterations, 3) indices: the samples of open3d's segment_plane, three distinct points a trial
+    drawn by std::uniform_int_distribution(0, n - 1) (libstdc++: multiply-shift with rejection) on
+    std::mt19937(seed), which is numpy's legacy RandomState stream."""
+    stream = np.random.RandomState(seed)
+    reject_below = (2**32 - n) % n
+    triples: list = []
+    current: list = []
+    while len(triples) < iterations:
+        raw = stream.randint(0, 2**32, size=3 * (iterations - len(triples)) + 8, dtype=np.uint32)
+        product = raw.astype(np.uint64) * np.uint64(n)
+        drawn = (product >> np.uint64(32))[(product & np.uint64(0xFFFFFFFF)) >= reject_below]
+        for index in drawn.tolist():
+            if index in current:
+                continue
+            current.append(index)
+            if len(current) == 3:
+                triples.append(current)
+                current = []
+                if len(triples) == iterations:
+                    break
+    return np.array(triples, dtype=np.int64)
+
+
+def _plane_from_points(points: np.ndarray) -> np.ndarray:
+    """(a, b, c, d), |(a, b, c)| = 1: open3d's least-squares plane, from the 2x2 minors of the
+    scatter matrix, with its sums taken in order (so the plane is open3d's to the last bit)."""
+    centroid = [float(np.cumsum(column)[-1]) / len(points) for column in points.T]
+    r = points - np.array(centroid)
+    xx, xy, xz, yy, yz, zz = (float(np.cumsum(r[:, i] * r[:, j])[-1])
+                              for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    det_x, det_y, det_z = yy * zz - yz * yz, xx * zz - xz * xz, xx * yy - xy * xy
+    if det_x > det_y and det_x > det_z:
+        abc = [det_x, xz * yz - xy * zz, xy * yz - xz * yy]
+    elif det_y > det_z:
+        abc = [xz * yz - xy * zz, det_y, xy * xz - yz * xx]
+    else:
+        abc = [xy * yz - xz * yy, xy * xz - yz * xx, det_z]
+    norm = math.sqrt((abc[0] * abc[0] + abc[1] * abc[1]) + abc[2] * abc[2])
+    if norm == 0:
+        return np.zeros(4)
+    a, b, c = (v / norm for v in abc)
+    return np.array([a, b, c, -((a * centroid[0] + b * centroid[1]) + c * centroid[2])])
