@@ -20,7 +20,9 @@ def prepare_points(points, config: Config) -> np.ndarray:
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise DetectionError(f"expected an (N, 3) array of points, got shape {arr.shape}")
-    arr = arr[np.isfinite(arr).all(axis=1)]
+    finite = np.isfinite(arr)
+    if not finite.all():  # the row test and the copy only when there is something to drop
+        arr = arr[finite.all(axis=1)]
     if len(arr) < config.min_points:
         raise DetectionError(f"cloud has {len(arr)} finite points, fewer than min_points ({config.min_points})")
     return arr

@@ -11,7 +11,8 @@ import open3d as o3d
 
 def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
     r2 = np.einsum("ij,ij->i", points, points)
-    return points[(r2 >= min_range_m ** 2) & (r2 <= max_range_m ** 2)]
+    keep = (r2 >= min_range_m ** 2) & (r2 <= max_range_m ** 2)
+    return points if keep.all() else points[keep]
 
 
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:

@@ -110,12 +110,12 @@ def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
 
 def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
-    z = g_pts[:, 2]
-    below = z < -0.1
-    if below.sum() < 100:
+    z = np.ascontiguousarray(g_pts[:, 2])
+    below = z[z < -0.1]
+    if len(below) < 100:
         return None
-    lo = z[below].min()
-    hist = np.bincount(((z[below] - lo) / 0.01).astype(np.int64))
+    lo = below.min()
+    hist = np.bincount(((below - lo) / 0.01).astype(np.int64))
     smooth = _smooth3(hist, 1.0)
     peaks = [i for i in np.argsort(-smooth)[:40] if smooth[i] >= 60]
     chosen = []
@@ -127,7 +127,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
     parts = []
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
-        q = g_pts[np.abs(z - level) < 0.02]
+        q = g_pts[np.flatnonzero(np.abs(z - level) < 0.02)]  # rows by index: faster than by mask
         if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
             parts.append(q - q.mean(axis=0))
     if len(parts) < 1:
