@@ -68,35 +68,42 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
 
 
 def _best_band(s, h, weight, tans, window):
-    best = None
     k = int(window / 0.01)
     # weightless points only set where the histogram starts and ends: bin the others alone
     pos = weight > 0
     s_pos, h_pos, w_pos = s[pos], h[pos], weight[pos]
+    lows, hists = [], []
     for tan_a in tans:
         c = h - s * tan_a
         lo = c.min()
         bins = ((h_pos - s_pos * tan_a - lo) / 0.01).astype(np.int64)
-        hist = np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1)
-        csum = np.concatenate([[0.0], np.cumsum(hist)])
-        if len(hist) <= k:
-            inside, start = csum[-1], 0
-        else:
-            sums = csum[k:] - csum[:-k]
-            start = int(np.argmax(sums))
-            inside = sums[start]
-        # the band's thickness from the histogram itself: 3 % and 97 % of the weight in the window
-        window_hist = hist[start:start + k]
-        cdf = np.cumsum(window_hist)
-        if cdf[-1] <= 0:
-            continue
-        q_lo = np.searchsorted(cdf, 0.03 * cdf[-1])
-        q_hi = np.searchsorted(cdf, 0.97 * cdf[-1])
-        thickness = (q_hi - q_lo + 1) * 0.01
-        c0 = lo + (start + q_hi + 1) * 0.01
-        key = (inside, -thickness)
+        hists.append(np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1))
+        lows.append(lo)
+    # the windows of all slopes at once, on the histograms padded with zeros to one length
+    lengths = np.array([len(hist) for hist in hists])
+    padded = np.zeros((len(tans), max(int(lengths.max()), k)))
+    for row, hist in zip(padded, hists):
+        row[:len(hist)] = hist
+    csum = np.zeros((len(tans), padded.shape[1] + 1))
+    np.cumsum(padded, axis=1, out=csum[:, 1:])
+    # the window of k bins holding the most weight; a histogram no longer than k is one window
+    sums = csum[:, k:] - csum[:, :-k]
+    sums[np.arange(sums.shape[1]) > np.maximum(lengths - k, 0)[:, None]] = -np.inf
+    start = np.argmax(sums, axis=1)
+    rows = np.arange(len(tans))
+    inside = np.where(lengths <= k, csum[rows, lengths], sums[rows, start])
+    # the band's thickness from the histogram itself: 3 % and 97 % of the weight in the window
+    cdf = np.cumsum(padded[rows[:, None], start[:, None] + np.arange(k)], axis=1)
+    total = cdf[:, -1]
+    q_lo = np.count_nonzero(cdf < 0.03 * total[:, None], axis=1)
+    q_hi = np.count_nonzero(cdf < 0.97 * total[:, None], axis=1)
+    thickness = (q_hi - q_lo + 1) * 0.01
+    c0 = np.array(lows) + (start + q_hi + 1) * 0.01
+    best = None
+    for i in np.nonzero(total > 0)[0]:
+        key = (inside[i], -thickness[i])
         if best is None or key[0] > best[0][0] * 1.02 or (key[0] >= best[0][0] * 0.98 and key[1] > best[0][1]):
-            best = (key, tan_a, c0, thickness)
+            best = (key, tans[i], c0[i], thickness[i])
     return best
 
 
