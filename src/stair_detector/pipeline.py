@@ -437,11 +437,11 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_box[0] - 1.5) & (s_all < s_box[1] + 3.0)
+    idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    along = (np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5)
-    sel &= ~along
-    idx, p = idx[sel], p[sel]
+    across = ~((np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None
     d = _refine_direction(p[:, :2], ~is_tall[idx], d)
