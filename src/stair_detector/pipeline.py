@@ -61,7 +61,6 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         up = geo.estimate_up(pts, normals, rng, config.floor.max_sensor_tilt_deg)
     R = geo.rotation_to_up(up)
     g_pts = pts @ R.T
-    g_nrm = normals @ R.T
     timer.lap("up")
 
     if gravity is None:
@@ -74,7 +73,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
             up = geo.unit(R.T @ refined)
             R = geo.rotation_to_up(up)
             g_pts = pts @ R.T
-            g_nrm = normals @ R.T
+    g_nrm = normals @ R.T
     floor = _find_floor(g_pts, g_nrm, config)
     timer.lap("floor")
 
@@ -148,7 +147,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     Walls fill more height bins than a small landing does, so the strongest level is no guide.
     """
     fc = config.floor
-    z = g_pts[:, 2]
+    z = np.ascontiguousarray(g_pts[:, 2])
     cos_h = np.cos(np.radians(fc.horizontal_tolerance_deg))
     facing_up = g_nrm[:, 2] > cos_h
     below = z < -0.15
@@ -157,20 +156,21 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     sel = below & facing_up
     if sel.sum() < fc.min_points:
         sel = below
-    lo = z[sel].min()
+    z_sel = z[sel]
+    lo = z_sel.min()
     bins = np.arange(lo, -0.15 + 0.02, 0.02)
     if len(bins) < 2:
         return None
-    hist, edges = np.histogram(z[sel], bins=bins)
+    hist, edges = np.histogram(z_sel, bins=bins)
     smooth = _smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
-    radial = np.hypot(g_pts[:, 0], g_pts[:, 1])
+    radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
     level, best_reach = None, np.inf
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
-        members = sel & (np.abs(z - centre) < 0.03)
-        if members.sum() < fc.min_points:
+        members = np.abs(z_sel - centre) < 0.03
+        if np.count_nonzero(members) < fc.min_points:
             continue
         reach = float(np.percentile(radial[members], 10))
         if reach < best_reach - 0.05:
