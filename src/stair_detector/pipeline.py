@@ -379,18 +379,18 @@ def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
     Judged by height alone: above the sensor, a ring arc's normal is as likely to point down as a
     real ceiling's, so normals cannot tell.
     """
-    z = g_pts[:, 2]
-    above = z > 0.3
+    z = np.ascontiguousarray(g_pts[:, 2])
+    z_above = z[z > 0.3]
     mask = np.zeros(len(z), bool)
-    if above.sum() < 50:
+    if len(z_above) < 50:
         return mask
-    bins = np.arange(0.3, z[above].max() + 0.04, 0.03)
+    bins = np.arange(0.3, z_above.max() + 0.04, 0.03)
     if len(bins) < 2:
         return mask
-    hist, edges = np.histogram(z[above], bins=bins)
-    for peak in np.nonzero(hist > max(min_fraction * above.sum(), 50))[0]:
+    hist, edges = np.histogram(z_above, bins=bins)
+    for peak in np.nonzero(hist > max(min_fraction * len(z_above), 50))[0]:
         level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
-        xy = g_pts[level, :2]
+        xy = g_pts[np.flatnonzero(level), :2]
         if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0 and _area_coverage(xy) > 0.3:
             mask |= level
     return mask
