@@ -232,7 +232,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser) -> Optional[Profil
     # weightless points take no part in the lattice: it is refined on the others alone, and
     # all points are assigned once at the end
     all_s, all_h, all_weight = s, h, weight
-    s, h, weight = s[weight > 0], h[weight > 0], weight[weight > 0]
+    use = weight > 0
+    s, h, weight = s[use], h[use], weight[use]
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None

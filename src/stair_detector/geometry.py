@@ -130,9 +130,11 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     if len(normals) > sample:
         normals = normals[rng.choice(len(normals), sample, replace=False)]
     cos_cone = np.cos(np.radians(cone_deg))
-    dots = normals @ _HEMISPHERE.T  # (S, D)
-    np.abs(dots, out=dots)
-    support = np.count_nonzero(dots > cos_cone, axis=0)
+    support = np.zeros(len(_HEMISPHERE), np.int64)
+    for start in range(0, len(normals), 128):  # (128, D) blocks of dots stay in the cache
+        dots = normals[start:start + 128] @ _HEMISPHERE.T
+        np.abs(dots, out=dots)
+        support += np.count_nonzero(dots > cos_cone, axis=0)
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
