@@ -319,25 +319,24 @@ def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nd
 def _open3d_triples(n: int, iterations: int, seed: int) -> np.ndarray:
     """(iterations, 3) indices: the samples of open3d's segment_plane, three distinct points a trial
     drawn by std::uniform_int_distribution(0, n - 1) (libstdc++: multiply-shift with rejection) on
-    std::mt19937(seed), which is numpy's legacy RandomState stream."""
+    std::mt19937(seed), which is numpy's legacy RandomState stream; a draw already in its trial is
+    dropped and the next one taken."""
     stream = np.random.RandomState(seed)
     reject_below = (2**32 - n) % n
-    triples: list = []
-    current: list = []
-    while len(triples) < iterations:
-        raw = stream.randint(0, 2**32, size=3 * (iterations - len(triples)) + 8, dtype=np.uint32)
-        product = raw.astype(np.uint64) * np.uint64(n)
-        drawn = (product >> np.uint64(32))[(product & np.uint64(0xFFFFFFFF)) >= reject_below]
-        for index in drawn.tolist():
-            if index in current:
-                continue
-            current.append(index)
-            if len(current) == 3:
-                triples.append(current)
-                current = []
-                if len(triples) == iterations:
-                    break
-    return np.array(triples, dtype=np.int64)
+    drawn = np.empty(0, np.int64)
+    while True:
+        if len(drawn) < 3 * iterations:
+            raw = stream.randint(0, 2**32, size=3 * iterations - len(drawn) + 8, dtype=np.uint32)
+            product = raw.astype(np.uint64) * np.uint64(n)
+            accepted = (product >> np.uint64(32))[(product & np.uint64(0xFFFFFFFF)) >= reject_below]
+            drawn = np.concatenate([drawn, accepted.astype(np.int64)])
+            continue
+        trials = drawn[:3 * iterations].reshape(iterations, 3)
+        repeats = (trials[:, 1] == trials[:, 0]) | (trials[:, 2] == trials[:, 0]) | (trials[:, 2] == trials[:, 1])
+        if not repeats.any():
+            return trials
+        first = int(np.argmax(repeats))  # drop its repeated draw; the trials after it shift by one
+        drawn = np.delete(drawn, 3 * first + (1 if trials[first, 1] == trials[first, 0] else 2))
 
 
 def _plane_from_points(points: np.ndarray) -> np.ndarray:
