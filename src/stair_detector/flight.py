@@ -68,53 +68,64 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
 
 
 def _best_band(s, h, weight, tans, window):
-    best = None
     k = int(window / 0.01)
+    # weightless points only set where the histogram starts and ends: bin the others alone
+    pos = weight > 0
+    s_pos, h_pos, w_pos = s[pos], h[pos], weight[pos]
+    lows, hists = [], []
     for tan_a in tans:
         c = h - s * tan_a
         lo = c.min()
-        bins = ((c - lo) / 0.01).astype(np.int64)
-        hist = np.bincount(bins, weights=weight)
-        csum = np.concatenate([[0.0], np.cumsum(hist)])
-        if len(hist) <= k:
-            inside, start = csum[-1], 0
-        else:
-            sums = csum[k:] - csum[:-k]
-            start = int(np.argmax(sums))
-            inside = sums[start]
-        # the band's thickness from the histogram itself: 3 % and 97 % of the weight in the window
-        window_hist = hist[start:start + k]
-        cdf = np.cumsum(window_hist)
-        if cdf[-1] <= 0:
-            continue
-        q_lo = np.searchsorted(cdf, 0.03 * cdf[-1])
-        q_hi = np.searchsorted(cdf, 0.97 * cdf[-1])
-        thickness = (q_hi - q_lo + 1) * 0.01
-        c0 = lo + (start + q_hi + 1) * 0.01
-        key = (inside, -thickness)
+        bins = ((h_pos - s_pos * tan_a - lo) / 0.01).astype(np.int64)
+        hists.append(np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1))
+        lows.append(lo)
+    # the windows of all slopes at once, on the histograms padded with zeros to one length
+    lengths = np.array([len(hist) for hist in hists])
+    padded = np.zeros((len(tans), max(int(lengths.max()), k)))
+    for row, hist in zip(padded, hists):
+        row[:len(hist)] = hist
+    csum = np.zeros((len(tans), padded.shape[1] + 1))
+    np.cumsum(padded, axis=1, out=csum[:, 1:])
+    # the window of k bins holding the most weight; a histogram no longer than k is one window
+    sums = csum[:, k:] - csum[:, :-k]
+    sums[np.arange(sums.shape[1]) > np.maximum(lengths - k, 0)[:, None]] = -np.inf
+    start = np.argmax(sums, axis=1)
+    rows = np.arange(len(tans))
+    inside = np.where(lengths <= k, csum[rows, lengths], sums[rows, start])
+    # the band's thickness from the histogram itself: 3 % and 97 % of the weight in the window
+    cdf = np.cumsum(padded[rows[:, None], start[:, None] + np.arange(k)], axis=1)
+    total = cdf[:, -1]
+    q_lo = np.count_nonzero(cdf < 0.03 * total[:, None], axis=1)
+    q_hi = np.count_nonzero(cdf < 0.97 * total[:, None], axis=1)
+    thickness = (q_hi - q_lo + 1) * 0.01
+    c0 = np.array(lows) + (start + q_hi + 1) * 0.01
+    best = None
+    for i in np.nonzero(total > 0)[0]:
+        key = (inside[i], -thickness[i])
         if best is None or key[0] > best[0][0] * 1.02 or (key[0] >= best[0][0] * 0.98 and key[1] > best[0][1]):
-            best = (key, tan_a, c0, thickness)
+            best = (key, tans[i], c0[i], thickness[i])
     return best
 
 
 def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float,
            risers_in_view: bool = True):
     """Nearest tread or riser of the polyline for every profile point."""
-    jt = np.round(h / r).astype(np.int64)
+    # lattice indices as integral floats, cast once at the end: the arithmetic takes no int casts
+    h_rel = h / r
+    jt = np.round(h_rel)
     dt = np.abs(h - jt * r)
     # a tread j spans s in [a + j t, a + (j + 1) t]
     s_rel = (s - a) / t
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
     dt = np.where(on_tread_span, dt, np.inf)
-    jr = np.round(s_rel).astype(np.int64)
+    jr = np.round(s_rel)
     dr = np.abs(s - (a + jr * t))
-    h_rel = h / r
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
     dr = np.where(on_riser_span & risers_in_view, dr, np.inf)
     is_tread = (dt / tol_tread) <= (dr / tol_riser)
     inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
-    tread_j = np.where(inlier & is_tread, jt, NONE)
-    riser_j = np.where(inlier & ~is_tread, jr, NONE)
+    tread_j = np.where(inlier & is_tread, jt, NONE).astype(np.int64)
+    riser_j = np.where(inlier & ~is_tread, jr, NONE).astype(np.int64)
     return inlier, tread_j, riser_j
 
 
@@ -236,9 +247,10 @@ def _rise_from_risers(h: np.ndarray, j: np.ndarray) -> Optional[float]:
     risers the bounds close in on r even when each riser holds only two or three ring arcs.
     """
     up = j >= 1
-    if up.sum() < 3 or len(np.unique(j[up])) < 2:
+    h, j = h[up], j[up]
+    if len(j) < 3 or j.min() == j.max():
         return None
-    h, j = h[up], j[up].astype(float)
+    j = j.astype(float)
     lo = float(np.max(h / j))
     upper = j >= 2
     hi = float(np.min(h[upper] / (j[upper] - 1))) if upper.any() else lo
@@ -251,19 +263,25 @@ def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
 
 
 def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) -> Optional[ProfileFit]:
+    # weightless points take no part in the lattice: it is refined on the others alone, and
+    # all points are assigned once at the end
+    all_s, all_h, all_weight = s, h, weight
+    use = weight > 0
+    s, h, weight = s[use], h[use], weight[use]
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
-        inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
-        tsel = (tread_j != NONE) & (tread_j != 0) & (weight > 0)
+        _, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+        tsel = (tread_j != NONE) & (tread_j != 0)
         if risers_in_view:
             # a riser's ring arc near a tread level is no measure of that level: use tread interiors
             # (seen from above, a tread shows only its part by the nosing, and no riser above it)
             tsel &= tread_interior(s, tread_j, a, t, tol_riser)
-        rsel = (riser_j != NONE) & (weight > 0)
+        rsel = riser_j != NONE
         new_r = r
-        if tsel.sum() >= 3 and len(np.unique(tread_j[tsel])) >= 2:
-            jt = tread_j[tsel].astype(float)
+        levels = tread_j[tsel]
+        if len(levels) >= 3 and levels.min() != levels.max():
+            jt = levels.astype(float)
             w = weight[tsel]
             new_r = float(np.sum(w * jt * h[tsel]) / np.sum(w * jt * jt))
         else:
@@ -278,12 +296,12 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             js = np.array([j for j, _, _ in strips], float)
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = (float(v) for v in np.polyfit(js, ss, 1))
-        elif rsel.sum() >= 3 and len(np.unique(jr)) >= 2:
-            A = np.stack([np.ones(rsel.sum()), jr.astype(float)], axis=1)
+        elif len(jr) >= 3 and jr.min() != jr.max():
+            A = np.stack([np.ones(len(jr)), jr.astype(float)], axis=1)
             w = np.sqrt(weight[rsel])
             sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
-        elif rsel.sum() >= 3:
+        elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
             new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
@@ -295,17 +313,17 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             break
     if not _plausible(r, t, cfg):
         return None
-    inlier, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+    inlier, tread_j, riser_j = assign(all_s, all_h, a, t, r, tol_tread, tol_riser, risers_in_view)
     tread_all, riser_all = tread_j, riser_j
     # weightless points (walls) may lie on the polyline, but they are no evidence of a step
-    tread_j = np.where(weight > 0, tread_j, NONE)
-    riser_j = np.where(weight > 0, riser_j, NONE)
+    tread_j = np.where(all_weight > 0, tread_j, NONE)
+    riser_j = np.where(all_weight > 0, riser_j, NONE)
     if risers_in_view:
-        score = float(weight[inlier].sum())
+        score = float(all_weight[inlier].sum())
     else:
         # the levels at both ends (the landing, the floor below) reward long runs that fit just
         # them, and a fine rise finds some level within tolerance of any point: only an unbroken
         # run of tread strips counts
-        score = _unbroken_weight(_tread_strips(s, h, weight, r, t, tol_tread))
+        score = _unbroken_weight(_tread_strips(all_s, all_h, all_weight, r, t, tol_tread))
     return ProfileFit(a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
                       score=score, tread_all=tread_all, riser_all=riser_all)

@@ -61,7 +61,6 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         up = geo.estimate_up(pts, normals, rng, config.floor.max_sensor_tilt_deg)
     R = geo.rotation_to_up(up)
     g_pts = pts @ R.T
-    g_nrm = normals @ R.T
     timer.lap("up")
 
     if gravity is None:
@@ -74,7 +73,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
             up = geo.unit(R.T @ refined)
             R = geo.rotation_to_up(up)
             g_pts = pts @ R.T
-            g_nrm = normals @ R.T
+    g_nrm = normals @ R.T
     floor = _find_floor(g_pts, g_nrm, config)
     timer.lap("floor")
 
@@ -112,12 +111,12 @@ def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
 
 def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
-    z = g_pts[:, 2]
-    below = z < -0.1
-    if below.sum() < 100:
+    z = np.ascontiguousarray(g_pts[:, 2])
+    below = z[z < -0.1]
+    if len(below) < 100:
         return None
-    lo = z[below].min()
-    hist = np.bincount(((z[below] - lo) / 0.01).astype(np.int64))
+    lo = below.min()
+    hist = np.bincount(((below - lo) / 0.01).astype(np.int64))
     smooth = _smooth3(hist, 1.0)
     peaks = [i for i in np.argsort(-smooth)[:40] if smooth[i] >= 60]
     chosen = []
@@ -129,7 +128,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
     parts = []
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
-        q = g_pts[np.abs(z - level) < 0.02]
+        q = g_pts[np.flatnonzero(np.abs(z - level) < 0.02)]  # rows by index: faster than by mask
         if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
             parts.append(q - q.mean(axis=0))
     if len(parts) < 1:
@@ -150,7 +149,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     Walls fill more height bins than a small landing does, so the strongest level is no guide.
     """
     fc = config.floor
-    z = g_pts[:, 2]
+    z = np.ascontiguousarray(g_pts[:, 2])
     cos_h = np.cos(np.radians(fc.horizontal_tolerance_deg))
     facing_up = g_nrm[:, 2] > cos_h
     below = z < -0.15
@@ -159,20 +158,21 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
     sel = below & facing_up
     if sel.sum() < fc.min_points:
         sel = below
-    lo = z[sel].min()
+    z_sel = z[sel]
+    lo = z_sel.min()
     bins = np.arange(lo, -0.15 + 0.02, 0.02)
     if len(bins) < 2:
         return None
-    hist, edges = np.histogram(z[sel], bins=bins)
+    hist, edges = np.histogram(z_sel, bins=bins)
     smooth = _smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
-    radial = np.hypot(g_pts[:, 0], g_pts[:, 1])
+    radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
     level, best_reach = None, np.inf
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
-        members = sel & (np.abs(z - centre) < 0.03)
-        if members.sum() < fc.min_points:
+        members = np.abs(z_sel - centre) < 0.03
+        if np.count_nonzero(members) < fc.min_points:
             continue
         reach = float(np.percentile(radial[members], 10))
         if reach < best_reach - 0.05:
@@ -408,18 +408,18 @@ def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
     Judged by height alone: above the sensor, a ring arc's normal is as likely to point down as a
     real ceiling's, so normals cannot tell.
     """
-    z = g_pts[:, 2]
-    above = z > 0.3
+    z = np.ascontiguousarray(g_pts[:, 2])
+    z_above = z[z > 0.3]
     mask = np.zeros(len(z), bool)
-    if above.sum() < 50:
+    if len(z_above) < 50:
         return mask
-    bins = np.arange(0.3, z[above].max() + 0.04, 0.03)
+    bins = np.arange(0.3, z_above.max() + 0.04, 0.03)
     if len(bins) < 2:
         return mask
-    hist, edges = np.histogram(z[above], bins=bins)
-    for peak in np.nonzero(hist > max(min_fraction * above.sum(), 50))[0]:
+    hist, edges = np.histogram(z_above, bins=bins)
+    for peak in np.nonzero(hist > max(min_fraction * len(z_above), 50))[0]:
         level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
-        xy = g_pts[level, :2]
+        xy = g_pts[np.flatnonzero(level), :2]
         if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0 and _area_coverage(xy) > 0.3:
             mask |= level
     return mask
@@ -466,11 +466,11 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_box[0] - 1.5) & (s_all < s_box[1] + 3.0)
+    idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    along = (np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5)
-    sel &= ~along
-    idx, p = idx[sel], p[sel]
+    across = ~((np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None
     h = p[:, 2] - floor_h
