@@ -74,7 +74,11 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
             R = geo.rotation_to_up(up)
             g_pts = pts @ R.T
     g_nrm = normals @ R.T
-    floor = _find_floor(g_pts, g_nrm, config)
+    floor = _find_floor(g_pts, g_nrm, config, below_m=0.15)
+    if floor is None:
+        # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
+        # robot pitched on a flight may see no level lower than the tread ahead
+        floor = _find_floor(g_pts, g_nrm, config, below_m=0.05)
     timer.lap("floor")
 
     floor_result = None
@@ -141,18 +145,19 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
     return normal
 
 
-def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
+def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
-    Among the horizontal levels below the sensor, that is the one seen nearest to it: looking
-    out from the robot, its own floor (or landing, or step) comes into view before any other.
+    Among the horizontal levels at least `below_m` below the sensor, that is the one seen nearest
+    to it: looking out from the robot, its own floor (or landing, or step) comes into view before
+    any other.
     Walls fill more height bins than a small landing does, so the strongest level is no guide.
     """
     fc = config.floor
     z = np.ascontiguousarray(g_pts[:, 2])
     cos_h = np.cos(np.radians(fc.horizontal_tolerance_deg))
     facing_up = g_nrm[:, 2] > cos_h
-    below = z < -0.15
+    below = z < -below_m
     if below.sum() < fc.min_points:
         return None
     sel = below & facing_up
@@ -160,7 +165,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config):
         sel = below
     z_sel = z[sel]
     lo = z_sel.min()
-    bins = np.arange(lo, -0.15 + 0.02, 0.02)
+    bins = np.arange(lo, -below_m + 0.02, 0.02)
     if len(bins) < 2:
         return None
     hist, edges = np.histogram(z_sel, bins=bins)
