@@ -80,6 +80,15 @@ def test_robot_pitched_on_the_flight(seed):
     _check(_best(result), frame.truth)
 
 
+@pytest.mark.parametrize("seed", [0, 2, 5, 6, 7, 9])
+def test_tilting_urg_pitched_on_the_flight(seed):
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx")
+    result = detect(frame.points, Config())
+    # up is estimated although the stair plane outgrows what the sweep sees of any level
+    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 1.5
+    _check(_best(result), frame.truth)
+
+
 @pytest.mark.parametrize("kind,seed", [(k, s) for k in ("ramp", "room") for s in range(4)])
 def test_stair_free_scenes_are_rejected(kind, seed):
     frame = simulate(random_scene(kind, seed, "hdl32e"), "hdl32e")
