@@ -155,8 +155,9 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
 
     Robot sensor frames (REP 103) have up near +z even when pitched on stairs: the largest level
     plane within `max_sensor_tilt_deg` of +z, checked against the walls, unless another candidate
-    piles the points into clearly sharper height bands; without such a plane, the best supported
-    normal axis in that cone. Camera frames have up anywhere: then the strongest axis is taken
+    (another plane, a voted normal axis, the sharpest up square to the biggest wall) piles the
+    points off the walls into clearly sharper height bands; without a plane or a wall, the best
+    supported normal axis in that cone. Camera frames have up anywhere: then the strongest axis is taken
     (floors and treads dominate a view of stairs), with the sign that puts its surfaces below the
     sensor (a sensor looks down onto the floor it stands on).
     """
