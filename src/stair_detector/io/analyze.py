@@ -36,7 +36,7 @@ from stair_detector import detect as detect_module
 from stair_detector.config import Config
 from stair_detector.errors import StairDetectorError
 from stair_detector.geometry import unit_or_none
-from stair_detector.io.files import write_json
+from stair_detector.io.files import finite_or_none, write_json
 from stair_detector.io.recording import truth_path
 from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, BagError, BagReader, ResultBagWriter, pick_cloud_topic
 
@@ -376,17 +376,6 @@ def write_csv(path: Path, records: list, assignment: dict) -> None:
         writer.writeheader()
         for row in _csv_rows(records, assignment):
             writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
-
-
-def finite_or_none(value):
-    """JSON-safe: non-finite floats become null (strict parsers refuse NaN and Infinity)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite_or_none(v) for v in value]
-    return value
 
 
 def _dumps(data, **kwargs) -> str:

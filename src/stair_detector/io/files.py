@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -592,6 +593,17 @@ def write_pcd(path: Any, xyz: Any, extra: Optional[Mapping[str, Any]] = None, bi
     except OSError as exc:
         raise CloudFileError(f"{path}: cannot write ({exc.strerror or exc})") from None
     return path
+
+
+def finite_or_none(value: Any) -> Any:
+    """JSON-safe: non-finite floats become null (strict parsers refuse NaN and Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return value
 
 
 def write_json(path: Any, data: Any, indent: int = 2, allow_nan: bool = False) -> None:

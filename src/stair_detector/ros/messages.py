@@ -19,6 +19,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from stair_detector.assembler import matrix_to_quat
 from stair_detector.geometry import unit_or_none
+from stair_detector.io.files import finite_or_none
 from stair_detector.io.pointcloud2 import to_rospy
 from stair_detector.result import DetectionResult, Staircase
 
@@ -38,20 +39,9 @@ def stamp_s(header: Header) -> float:
     return float(header.stamp.secs) + float(header.stamp.nsecs) * 1e-9
 
 
-def _finite_or_none(value):
-    """JSON without NaN/Infinity (which strict parsers refuse): non-finite floats become null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(v) for v in value]
-    return value
-
-
 def result_dict(result: DetectionResult, header: Header, source: Optional[str]) -> dict:
     """The detection contract (`DetectionResult.to_dict`) with the cloud's frame_id and stamp."""
-    return _finite_or_none(result.to_dict(source=source, frame_id=header.frame_id, stamp=stamp_s(header)))
+    return finite_or_none(result.to_dict(source=source, frame_id=header.frame_id, stamp=stamp_s(header)))
 
 
 def result_json(result: DetectionResult, header: Header, source: Optional[str]) -> str:
