@@ -198,12 +198,17 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
 
 
+def max_strip_depth_m(run_m: float) -> float:
+    """How deep (5 % to 95 % of its returns) a tread strip seen from above may be: seen from
+    above, every tread shows the strip between its nosing and the shadow of the nosing above it,
+    one run at most, while the floor below the flight spreads far beyond."""
+    return 1.2 * run_m + 0.05
+
+
 def is_strip(s: np.ndarray, run_m: float) -> bool:
-    """Whether a level's abscissae span a tread's depth at most: seen from above, every tread
-    shows the strip between its nosing and the shadow of the nosing above it, while the floor
-    below the flight spreads far beyond."""
+    """Whether a level's abscissae span a tread strip's depth at most."""
     lo, hi = np.percentile(s, [5, 95])
-    return hi - lo <= 1.2 * run_m + 0.05
+    return hi - lo <= max_strip_depth_m(run_m)
 
 
 def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t: float, tol_m: float,

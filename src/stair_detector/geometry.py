@@ -246,8 +246,7 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     ang = np.radians(best_deg)
     first = np.cos(ang) * base + np.sin(ang) * across
     second = np.cos(ang) * across - np.sin(ang) * base
-    up = max((first, -first, second, -second), key=lambda v: v[2])
-    return up
+    return max((first, -first, second, -second), key=lambda v: v[2])
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,

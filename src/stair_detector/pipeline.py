@@ -20,7 +20,7 @@ import numpy as np
 
 from . import geometry as geo
 from .config import Config
-from .flight import NONE, FlightFrame, fit_profile, tread_interior
+from .flight import NONE, FlightFrame, fit_profile, max_strip_depth_m, tread_interior
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
 
@@ -247,9 +247,10 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)), (False, below)):
         if region.sum() < 30:
             continue
-        for members in _clusters_2d(p[region, :2], eps_m=0.3):
-            q = p[region][members, :2]
-            hq = p[region][members, 2] - floor_h
+        in_region = p[region]
+        for members in _clusters_2d(in_region[:, :2], eps_m=0.3):
+            q = in_region[members, :2]
+            hq = in_region[members, 2] - floor_h
             centre = q.mean(axis=0)
             uphill = _uphill(q, hq) if ascending else None
             if uphill is not None:
@@ -536,9 +537,9 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
             continue
         c = q[m] - q[m].mean(axis=0)
         scatter = c.T @ c
-        evals, evecs = np.linalg.eigh(scatter)
+        _, evecs = np.linalg.eigh(scatter)
         minor, major = np.ptp(np.percentile(c @ evecs, [5, 95], axis=0), axis=0)
-        if minor <= 1.2 * max_run_m + 0.05 and major >= 2.0 * minor:
+        if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
             n += int(m.sum())
     if n < 30:
