@@ -758,10 +758,12 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
     # the share of the corridor's returns that the steps explain. Seen from above, the treads show
     # as thin strips beside walls seen whole, and the floor below fills the corridor: there only
     # what lies over the flight counts
+    frame = FlightFrame(d=d, lat_dir=lat_dir, lat_lo=lat_lo, lat_hi=lat_hi, floor_h=floor_h,
+                        s_first=float(ns_arr[0, 0]), s_last=float(ns_arr[-1, 0]), h_first=float(ns_arr[0, 1]),
+                        slope=float(slope_fit), left_is_lat_hi=left_is_lat_hi)
     counted = np.ones(len(idx), bool)
     if direction == "down":
-        s_lo, s_hi = sorted((nosings[0][0], nosings[-1][0]))
-        counted = (weight > 0) & (s > s_lo - 0.5 * t) & (s < s_hi + 0.5 * t) & (lat >= lat_lo) & (lat <= lat_hi)
+        counted = (weight > 0) & _footprint(p[:, :2], frame, 0.5 * t, 0.0)
     inlier_frac = float((members & counted).sum() / max(counted.sum(), 1))
     regularity = float(np.exp(-np.std(rises) / 0.02) * (np.exp(-np.std(runs) / 0.04) if runs else 0.8))
     measured = np.mean([ok for _, _, ok in nosings])
@@ -782,8 +784,5 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
         nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
         points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
     )
-    frame = FlightFrame(d=d, lat_dir=lat_dir, lat_lo=lat_lo, lat_hi=lat_hi, floor_h=floor_h,
-                        s_first=float(ns_arr[0, 0]), s_last=float(ns_arr[-1, 0]), h_first=float(ns_arr[0, 1]),
-                        slope=float(slope_fit), left_is_lat_hi=left_is_lat_hi)
     score = float(len(steps) * 1000 + members.sum())
     return score, stair, idx[members], frame
