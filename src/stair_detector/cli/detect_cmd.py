@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from stair_detector.detect import detect
     from stair_detector.io.config_file import load_config
-    from stair_detector.io.files import read_cloud, write_pcd
+    from stair_detector.io.files import finite_or_none, read_cloud, write_pcd
 
     cfg = load_config(args.config, method=args.method)
     gravity = None if args.up is None else -args.up
@@ -44,8 +44,9 @@ def run(args) -> int:
                   "run with -v for the traceback", file=sys.stderr)
             failed += 1
             continue
-        out = result.to_dict(source=path, frame_id=None, stamp=None)
-        sys.stdout.write(json.dumps(out) + "\n")
+        # strict JSON, as analyze and the node write it: a value not measured is null, never NaN
+        out = finite_or_none(result.to_dict(source=path, frame_id=None, stamp=None))
+        sys.stdout.write(json.dumps(out, allow_nan=False) + "\n")
         sys.stdout.flush()
         log.info("%s: %d staircase(s) in %.0f ms", path, len(result.staircases), result.runtime_ms)
         if args.write_clouds:
