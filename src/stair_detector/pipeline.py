@@ -784,5 +784,5 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
         nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
         points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
     )
-    score = float(len(steps) * 1000 + members.sum())
+    score = float(confidence * (len(steps) * 1000 + members.sum()))
     return score, stair, idx[members], frame
