@@ -154,6 +154,46 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
         if fit is not None and (best is None or fit.score > best.score):
             best = fit
+    if best is not None and risers_in_view:
+        best = _resolve_alias(best, s, h, weight, cfg, tol_tread, tol_riser)
+    return best
+
+
+def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:
+    """Weighted RMS of the tread points' heights about their levels (the floor excluded)."""
+    seen = (fit.tread_j != NONE) & (fit.tread_j != 0) & (weight > 0)
+    if seen.sum() < 3:
+        return np.inf
+    return float(np.sqrt(np.average((h[seen] - fit.tread_j[seen] * fit.r) ** 2, weights=weight[seen])))
+
+
+def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> ProfileFit:
+    """The lattice re-indexed one level up or down, when that one runs through the treads.
+
+    When the lowest tread seen is the k-th above the floor (a robot already on the flight, a
+    flight starting out of view), rises r k/(k+1) and r k/(k-1) put every seen level within the
+    tolerance too and explain as many points; only the levels' residuals tell the true rise.
+    """
+    on_levels = (fit.tread_j != NONE) & (fit.tread_j > 0) & (weight > 0)
+    levels = fit.tread_j[on_levels]
+    if len(levels) < 3 or levels.min() < 3:
+        return fit
+    # a flight above the sensor shows its risers alone, and the few riser returns near a level
+    # say nothing of its height
+    level_weight = np.bincount(levels - levels.min(), weights=weight[on_levels])
+    if np.count_nonzero(level_weight >= cfg.min_step_points) < 2 or level_weight.sum() < 0.2 * weight[fit.inlier].sum():
+        return fit
+    k = float(np.median(levels))
+    best, best_rms = fit, _level_rms(fit, h, weight)
+    for shift in (-1, 1):
+        r_alt = fit.r * k / (k + shift)
+        # the risers stay where they were seen: nosing j moves to j + shift
+        alt = _refine(s, h, weight, fit.a - shift * fit.t, fit.t, r_alt, cfg, tol_tread, tol_riser, True)
+        if alt is None or alt.score < 0.95 * fit.score:
+            continue
+        rms = _level_rms(alt, h, weight)
+        if rms < 0.75 * best_rms:
+            best, best_rms = alt, rms
     return best
 
 

@@ -80,6 +80,17 @@ def test_robot_pitched_on_the_flight(seed):
     _check(_best(result), frame.truth)
 
 
+# the benchmark's scenes 32 and 1012: the first tread seen is the 4th or 5th above the floor,
+# where a rise of k/(k+1) of the true one also puts every seen level within tolerance
+@pytest.mark.parametrize("seed", [32, 1012])
+def test_pitched_flight_is_not_fitted_at_an_aliased_rise(seed):
+    frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert abs(stair.rise_m - frame.truth.rise_m) < 0.005, (stair.rise_m, frame.truth.rise_m)
+    assert stair.steps == frame.truth.steps_visible
+    assert max(abs(r - frame.truth.rise_m) for r in stair.step_rises_m) < 0.01, stair.step_rises_m
+
+
 @pytest.mark.parametrize("seed", [0, 2, 5, 6, 7, 9])
 def test_tilting_urg_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx")
