@@ -25,11 +25,18 @@ LOW_M = 0.15
 WALL_TOP_M = 1.9
 RAIL_HALF_M = 0.06  # a rail's returns lie within this of its height (slope error over the flight included)
 WALL_OFFSET_M = 0.035  # a wall rail stands at least this far off the wall's face
+# and at most this far: a bracket's clearance (4-6 cm) and the rail's own section, with range noise
+WALL_REACH_M = 0.15
 RAIL_RUN_M = 0.3  # a rail is seen unbroken along at least this much; a row of post tops is not
-WALL_RUN_M = 0.4  # below rail height, returns unbroken along this much are a wall
+# below rail height, returns unbroken along this much (a bin's gap bridged: a tilting laser's scan
+# line spaces its returns on a wall far off) are a wall; the last tread's post and the landing's,
+# 0.25 m apart and each smeared along the beam by range noise, join into half a metre
+WALL_RUN_M = 0.7
 POST_BINS = 4  # a post seen at an angle, with range noise, spans at most this many bins along the flight
 # a wall seen at grazing incidence shows as slivers, one per azimuth column, of a few returns each
 POST_MIN_RETURNS = 5
+# a wall rail stands out this many times over the wall's own scatter in front of its face
+SCATTER_RATIO = 3.0
 
 
 def _bins(s: np.ndarray) -> np.ndarray:
@@ -73,6 +80,18 @@ def _rail_line(s: np.ndarray, above: np.ndarray, s_behind: np.ndarray, above_beh
     return best
 
 
+def _scatter(front: np.ndarray, face: np.ndarray, height: float) -> float:
+    """Returns to expect within RAIL_HALF_M of `height` in front of a wall with no rail, from the
+    heights of the returns in front of its face (`front`) and on it (`face`).
+
+    Range noise throws about the same share of a wall's returns off its face at every height, so
+    the share seen at the other heights, times the wall's returns at this one: a wall seen from
+    close by thins out with height, and an even spread would miss a rail above its dense part."""
+    at_front = np.abs(front - height) <= RAIL_HALF_M
+    at_face = np.abs(face - height) <= RAIL_HALF_M
+    return float(np.count_nonzero(~at_front)) * np.count_nonzero(at_face) / max(np.count_nonzero(~at_face), 1)
+
+
 def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> int:
     """Number of thin columns standing clear of each other, each rising post_min_height_m."""
     n = 0
@@ -112,12 +131,17 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             continue
         low = structure & (above < cfg.height_min_m - 0.1)
         # a wall runs on below rail height wherever the band is seen at all; posts leave gaps
-        wall_run = max(((b - a + 1) * BIN_M for a, b in _runs(s[low])), default=0.0)
+        wall_run = max(((b - a + 1) * BIN_M for a, b in _runs(s[low], gap=1)), default=0.0)
         high = band & (above > cfg.height_max_m + 0.3) & (above < WALL_TOP_M)
         is_wall = wall_run >= WALL_RUN_M or high.sum() > cfg.max_wall_fraction * count
         if is_wall:
             wall_rel = float(np.median(rel[low])) if low.any() else float(np.median(rel[structure]))
-            cand = structure & (rel < wall_rel - WALL_OFFSET_M)
+            # measured from the wall's face, not from the flight's edge: a wall stands a few
+            # centimetres either side of the edge measured on the treads, and its rail as far again
+            # inside it
+            cand = (in_span & (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
+                    & (rel < wall_rel - WALL_OFFSET_M) & (rel >= wall_rel - WALL_REACH_M))
+            face = structure & (rel >= wall_rel - WALL_OFFSET_M)
             behind = structure & (rel > wall_rel + WALL_OFFSET_M)
         else:
             cand = structure
@@ -133,6 +157,10 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         elif is_wall and rail_pts.sum() < 3 * (behind & (np.abs(above - height) <= RAIL_HALF_M)).sum():
             # range noise scatters a wall's returns to both sides of its face; a rail stands
             # on one side only
+            height = None
+        elif is_wall and rail_pts.sum() < SCATTER_RATIO * (scatter := _scatter(above[cand], above[face], height)):
+            log.debug("railing %s: %d returns at %.2f m, %.1f of a wall's scatter expected", outward,
+                      rail_pts.sum(), height, scatter)
             height = None
         if height is None:
             low_cand = cand & (above < cfg.height_min_m - 0.05)
