@@ -130,12 +130,16 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
 
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
-                tol_tread: float, tol_riser: float, risers_in_view: bool = True) -> Optional[ProfileFit]:
+                tol_tread: float, tol_riser: float, risers_in_view: bool = True,
+                start: Optional[tuple] = None) -> Optional[ProfileFit]:
     """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level.
 
     A flight seen from above turns its risers away from the sensor: without `risers_in_view` no
-    point is taken for a riser, and the lattice hangs on the treads' nosing edges alone.
+    point is taken for a riser, and the lattice hangs on the treads' nosing edges alone. `start`,
+    the (a, t, r) of a lattice fitted before on part of these points, is refined alone.
     """
+    if start is not None:
+        return _refine(s, h, weight, *start, cfg, tol_tread, tol_riser, risers_in_view)
     init = slope_band_init(s, h, weight, cfg)
     if init is None:
         return None

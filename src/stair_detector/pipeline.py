@@ -465,6 +465,24 @@ def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0
 
 
 def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config):
+    stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, (s_box[0] - 1.5, s_box[1] + 3.0),
+                          R, config)
+    if stair is None or stair[1].direction != "down":
+        return stair
+    # a descending flight drops away from the sensor, where its far treads hold few returns and
+    # seed nothing: its lattice is carried on in a box along the fitted direction that reaches
+    # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
+    frame = stair[3]
+    s_steps = g_pts[stair[2], :2] @ frame.d
+    longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
+                         (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
+                         lattice=(fit.a, fit.t, fit.r))
+    return longer if longer is not None and longer[1].steps > stair[1].steps else stair
+
+
+def _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_range, R, config, lattice=None):
+    """(_measure's result or None, the profile fit or None) of the candidates in a box along d; with
+    `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
     idx = candidates
@@ -473,30 +491,36 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     s_all = p[:, :2] @ d
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
-    sel &= (s_all > s_box[0] - 1.5) & (s_all < s_box[1] + 3.0)
+    sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
     across = ~((np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5))
     idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
-        return None
+        return None, None
     h = p[:, 2] - floor_h
     weight = np.where(is_tall[idx], 0.0, 1.0)
     # a flight below the robot's level goes down from it, and turns its risers away from the sensor
     risers_in_view = weight[h > 0.05].sum() >= weight[h < -0.05].sum()
-    if risers_in_view:
-        d = _refine_direction(p[:, :2], weight > 0, d)
-    else:
-        strip_d = _strip_direction(p[weight > 0, :2], h[weight > 0], cfg.run_max_m)
-        if strip_d is not None:
-            d = strip_d if strip_d @ d > 0 else -strip_d
+    if lattice is None:
+        d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view)
+    fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
-        return None
-    return _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser)
+        return None, None
+    return _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser), fit
+
+
+def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
+    """The seed's climb direction d refined on the box's returns."""
+    if risers_in_view:
+        return _refine_direction(xy, weight > 0, d)
+    strip_d = _strip_direction(xy[weight > 0], h[weight > 0], cfg.run_max_m)
+    if strip_d is None:
+        return d
+    return strip_d if strip_d @ d > 0 else -strip_d
 
 
 def _pooled_slope(x: np.ndarray, y: np.ndarray, groups: np.ndarray, keep: list) -> float:
@@ -707,8 +731,11 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
 
     # width: each well-seen step's lateral extent, combined below
     extents = []
+    # a step far below the landing's edge shows a dozen returns across part of it: a step with a
+    # tenth of the best-seen step's returns says nothing of the width
+    well_seen = max(min_pts, 5, 0.1 * max(int(m.sum()) for m in step_members))
     for m, m_all in zip(step_members, step_extent):
-        if m.sum() >= max(min_pts, 5):
+        if m.sum() >= well_seen:
             extents.append(_reach(lat[m], lat[m_all | m]))
     if not extents:
         return _reject("no step wide enough to measure")

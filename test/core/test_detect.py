@@ -71,6 +71,17 @@ def test_descending_tilting_urg_seen_from_the_landing(seed):
     _check(_best(result), frame.truth)
 
 
+# the benchmark's scenes 81 (HDL, 10 steps) and 76 (URG, 9 steps): the far treads, under the
+# landing's edge, hold a dozen returns each and seed nothing; the first fit's box ended before them
+@pytest.mark.parametrize("seed,sensor", [(81, "hdl32e"), (76, "urg04lx")])
+def test_descending_flight_counted_to_its_far_end(seed, sensor):
+    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "down"
+    assert stair.steps == frame.truth.steps_visible
+    assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
+
+
 @pytest.mark.parametrize("seed", [2, 4, 6])
 def test_robot_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e")
