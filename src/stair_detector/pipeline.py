@@ -587,6 +587,27 @@ def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> t
     return float(lo), float(hi)
 
 
+# a robot tilted this much is not standing on a level floor (the cloud's frame is level on one),
+# and the level it sees nearest need not be its floor
+PITCHED_DEG = 8.0
+
+
+def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
+    """Whether the level a pitched robot took for the floor is a tread ahead of it, standing on a
+    riser hidden under the sensor: the level shows as one tread strip beside the flight, its front
+    edge at nosing 0 (a) ahead of the sensor (at s = 0)."""
+    if a <= 0.0 or len(lat_steps) < 10:
+        return False
+    lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
+    lat = g_pts[:, :2] @ np.array([-d[1], d[0]])
+    s = g_pts[:, :2] @ d
+    level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
+    if level.sum() < 10:
+        return False
+    front, q5, q95 = np.percentile(s[level], [2, 5, 95])
+    return bool(q95 - q5 <= max_strip_depth_m(t) and abs(front - a) <= 0.25 * t)
+
+
 def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers."""
     cfg = config.stairs
@@ -610,6 +631,7 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
 
     # the longest run of seen steps; a robot already on the flight sees it begin above the floor
     observed = np.concatenate([tj[tj != NONE], rj[rj != NONE]])
+    observed_at = (tj != NONE) | (rj != NONE)
     if len(observed) == 0:
         return _reject("no step element seen")
     runs_found = []
@@ -626,11 +648,18 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
     # the longest run wins; among equals, the one beside the floor
     j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
     hidden_riser = None
-    if j_lo - 1 >= 1 and (tj == j_lo - 1).sum() >= min_pts:
+    pitched = float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))) >= PITCHED_DEG
+    # (ahead of the sensor, at s = 0, below a flight that climbs from there)
+    before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
+    if (j_lo - 1 >= 1 or before_flight) and (tj == j_lo - 1).sum() >= min_pts:
         # a level above the floor stands on a riser, even one hidden under the sensor (a robot
-        # pitched on the flight sees the tread before it, not the step below that)
+        # pitched on the flight sees the tread before it, not the step below that); so does a
+        # level below the floor that a pitched robot sees before the flight's first riser
         j_lo -= 1
         hidden_riser = j_lo
+    elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(g_pts, floor_h, d,
+                                                                                        lat[observed_at], a, t):
+        j_lo, hidden_riser = 0, 0
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
     # risers in the order the robot meets them

@@ -82,6 +82,18 @@ def test_descending_flight_counted_to_its_far_end(seed, sensor):
     assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
 
 
+# the benchmark's pitched tilting-laser scenes 17 (a sliver of the tread below the level taken for
+# the floor, before the first riser seen) and 27 (that level is itself a tread strip ahead of the
+# sensor): each tread stands on a riser hidden under the sensor, and the robot must climb it
+@pytest.mark.parametrize("seed", [17, 27])
+def test_pitched_robot_counts_the_step_whose_riser_is_hidden(seed):
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "up"
+    assert stair.steps == frame.truth.steps_visible
+    assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
+
+
 @pytest.mark.parametrize("seed", [2, 4, 6])
 def test_robot_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e")
