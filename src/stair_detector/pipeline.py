@@ -510,7 +510,7 @@ def _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_range, R,
     fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser), fit
+    return _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -608,7 +608,37 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     return bool(q95 - q5 <= max_strip_depth_m(t) and abs(front - a) <= 0.25 * t)
 
 
-def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_riser):
+def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: float = 0.6) -> tuple:
+    """(lat_lo, lat_hi) moved out to the faces of side walls that run along the flight beside it.
+
+    A lidar seen from a landing leaves one short ring arc on each tread, which reaches neither
+    side; the walls the flight runs between show whole.
+    """
+    lat_dir = np.array([-d[1], d[0]])
+    s = g_pts[:, :2] @ d
+    z = g_pts[:, 2]
+    facing_across = (np.abs(g_nrm[:, :2] @ lat_dir) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
+    sel = facing_across & (s >= s_span[0]) & (s <= s_span[1]) & (z >= z_span[0]) & (z <= z_span[1])
+    lat, s_sel = g_pts[sel, :2] @ lat_dir, s[sel]
+    edges = [lat_lo, lat_hi]
+    for side, sign in ((0, -1.0), (1, 1.0)):
+        rel = (lat - edges[side]) * sign  # > 0 outside the flight
+        near = np.flatnonzero((rel > -0.05) & (rel < reach_m))
+        if len(near) < 30:
+            continue
+        order = near[np.argsort(rel[near])]
+        # the nearest face: the first group of returns no more than 5 cm apart across the flight
+        cuts = np.flatnonzero(np.diff(rel[order]) > 0.05)
+        first = order[:cuts[0] + 1] if len(cuts) else order
+        along = np.ptp(s_sel[first]) if len(first) else 0.0
+        if len(first) >= 30 and along >= 0.5 * (s_span[1] - s_span[0]):
+            face = float(np.median(rel[first]))
+            if face > 0.0:
+                edges[side] += sign * face
+    return edges[0], edges[1]
+
+
+def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers."""
     cfg = config.stairs
     p = g_pts[idx]
@@ -772,9 +802,14 @@ def _measure(fit, d, idx, weight, g_pts, floor_h, R, config, tol_tread, tol_rise
     # a step seen only in part (occluded, or one ring arc across it) is narrower than the flight:
     # the outer quartile of the steps' ends, not their median
     lat_lo, lat_hi = float(np.percentile(ext[:, 0], 25)), float(np.percentile(ext[:, 1], 75))
-    width = lat_hi - lat_lo
-    if width < cfg.min_width_m:
+    if lat_hi - lat_lo < cfg.min_width_m:
         return _reject("narrower than min_width_m")
+    if direction == "down":
+        # seen from above, a lidar's ring arc on a tread need not reach its ends
+        s_span = sorted((nosings[0][0], nosings[-1][0]))
+        z_span = (floor_h + min(h for h, _ in levels), floor_h + max(h for h, _ in levels) + 0.5)
+        lat_lo, lat_hi = _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span)
+    width = lat_hi - lat_lo
 
     members = np.zeros(len(idx), bool)
     step_of_point = np.zeros(len(idx), np.int32)

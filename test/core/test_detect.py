@@ -82,6 +82,16 @@ def test_descending_flight_counted_to_its_far_end(seed, sensor):
     assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
 
 
+# the benchmark's scenes 61 and 91: a flight between side walls seen from its landing by the
+# HDL-32E, each tread a short ring arc that reaches neither wall (91 was measured 0.8 m too narrow)
+@pytest.mark.parametrize("seed", [61, 91])
+def test_descending_lidar_flight_as_wide_as_its_walls(seed):
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "down"
+    assert abs(stair.width_m - frame.truth.width_m) < 0.03, (stair.width_m, frame.truth.width_m)
+
+
 # the benchmark's pitched tilting-laser scenes 17 (a sliver of the tread below the level taken for
 # the floor, before the first riser seen) and 27 (that level is itself a tread strip ahead of the
 # sensor): each tread stands on a riser hidden under the sensor, and the robot must climb it
