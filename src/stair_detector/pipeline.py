@@ -467,7 +467,7 @@ def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0
 def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config):
     stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, (s_box[0] - 1.5, s_box[1] + 3.0),
                           R, config)
-    if stair is None or stair[1].direction != "down":
+    if stair is None or stair[1].direction != "down" or len(stair[2]) == 0:
         return stair
     # a descending flight drops away from the sensor, where its far treads hold few returns and
     # seed nothing: its lattice is carried on in a box along the fitted direction that reaches
