@@ -20,7 +20,7 @@ import numpy as np
 
 from . import geometry as geo
 from .config import Config
-from .flight import NONE, FlightFrame, fit_profile, max_strip_depth_m, tread_interior
+from .flight import NONE, FlightFrame, fit_profile, is_strip, max_strip_depth_m, tread_interior
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
 
@@ -604,8 +604,7 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
-    front, q5, q95 = np.percentile(s[level], [2, 5, 95])
-    return bool(q95 - q5 <= max_strip_depth_m(t) and abs(front - a) <= 0.25 * t)
+    return is_strip(s[level], t) and abs(float(np.percentile(s[level], 2)) - a) <= 0.25 * t
 
 
 def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: float = 0.6) -> tuple:
@@ -630,8 +629,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
         # the nearest face: the first group of returns no more than 5 cm apart across the flight
         cuts = np.flatnonzero(np.diff(rel[order]) > 0.05)
         first = order[:cuts[0] + 1] if len(cuts) else order
-        along = np.ptp(s_sel[first]) if len(first) else 0.0
-        if len(first) >= 30 and along >= 0.5 * (s_span[1] - s_span[0]):
+        if len(first) >= 30 and np.ptp(s_sel[first]) >= 0.5 * (s_span[1] - s_span[0]):
             face = float(np.median(rel[first]))
             if face > 0.0:
                 edges[side] += sign * face
@@ -678,7 +676,7 @@ def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, t
     # the longest run wins; among equals, the one beside the floor
     j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
     hidden_riser = None
-    pitched = float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))) >= PITCHED_DEG
+    pitched = R[2, 2] <= np.cos(np.radians(PITCHED_DEG))  # up's angle to the cloud's z axis
     # (ahead of the sensor, at s = 0, below a flight that climbs from there)
     before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
     if (j_lo - 1 >= 1 or before_flight) and (tj == j_lo - 1).sum() >= min_pts:

@@ -120,11 +120,12 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
     back = max(h_lo - stair.rise_m, 0.0) / frame.slope if frame.slope > 0 else 0.0
     in_span = (s >= s_lo - 0.3 - back) & (s <= s_hi + 0.3)
     need = min(cfg.min_length_fraction * length, cfg.min_length_m)
+    at_rail_heights = (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
     found = []
     for side_is_hi, edge, outward in ((True, frame.lat_hi, 1.0), (False, frame.lat_lo, -1.0)):
         rel = (lat - edge) * outward  # > 0 outside the flight
         band = in_span & (rel >= -cfg.side_inset_m) & (rel <= cfg.side_margin_m)
-        structure = band & (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
+        structure = band & at_rail_heights
         count = int(structure.sum())
         if count < cfg.min_points:
             log.debug("railing %s: %d returns in the band", outward, count)
@@ -139,8 +140,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             # measured from the wall's face, not from the flight's edge: a wall stands a few
             # centimetres either side of the edge measured on the treads, and its rail as far again
             # inside it
-            cand = (in_span & (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
-                    & (rel < wall_rel - WALL_OFFSET_M) & (rel >= wall_rel - WALL_REACH_M))
+            cand = in_span & at_rail_heights & (rel < wall_rel - WALL_OFFSET_M) & (rel >= wall_rel - WALL_REACH_M)
             face = structure & (rel >= wall_rel - WALL_OFFSET_M)
             behind = structure & (rel > wall_rel + WALL_OFFSET_M)
         else:
