@@ -14,7 +14,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
-REALDATA = REPO.parent / "shared" / "realdata"
+# beside the checkout, as on the project's machines; a clone elsewhere names it in the environment
+REALDATA = Path(os.environ.get("STAIR_DETECTOR_REALDATA", REPO.parent / "shared" / "realdata"))
 if str(SRC) not in sys.path:
     sys.path.insert(0, str(SRC))
 
@@ -73,5 +74,6 @@ def ros_master(monkeypatch, tmp_path):
 @pytest.fixture
 def realdata() -> Path:
     if not REALDATA.is_dir():
-        pytest.fail(f"{REALDATA} is missing: the real recorded clouds live in ../shared/realdata")
+        pytest.fail(f"{REALDATA} is missing: the real recorded clouds live in ../shared/realdata "
+                    "(or where STAIR_DETECTOR_REALDATA points)")
     return REALDATA
