@@ -27,7 +27,8 @@ RAIL_HALF_M = 0.06  # a rail's returns lie within this of its height (slope erro
 WALL_OFFSET_M = 0.035  # a wall rail stands at least this far off the wall's face
 # and at most this far: a bracket's clearance (4-6 cm) and the rail's own section, with range noise
 WALL_REACH_M = 0.15
-RAIL_RUN_M = 0.3  # a rail is seen unbroken along at least this much; a row of post tops is not
+RAIL_RUN_M = 0.3  # a rail is seen along at least this much; a row of post tops is not
+RAIL_PIECE_M = 0.1  # a lidar ring crosses a sloping rail in a piece at least this long; a post top is narrower
 # below rail height, returns unbroken along this much (a bin's gap bridged: a tilting laser's scan
 # line spaces its returns on a wall far off) are a wall; the last tread's post and the landing's,
 # 0.25 m apart and each smeared along the beam by range noise, join into half a metre
@@ -62,6 +63,15 @@ def _runs(s: np.ndarray, gap: int = 0) -> list:
     starts = np.concatenate([[0], cuts + 1])
     ends = np.concatenate([cuts, [len(b) - 1]])
     return [(int(b[i]), int(b[j])) for i, j in zip(starts, ends)]
+
+
+def _rail_seen(s: np.ndarray) -> float:
+    """Length along the flight over which the rail is seen: its longest unbroken run, or its pieces
+    together. Each ring of a spinning lidar crosses a sloping rail once, in a short piece, so a
+    rail several metres off is seen as a dashed line; a post's top, narrower than a piece, adds nothing."""
+    lengths = [(b - a + 1) * BIN_M for a, b in _runs(s, gap=1)]
+    pieces = sum(x for x in lengths if x >= RAIL_PIECE_M - 1e-9)
+    return max(max(lengths, default=0.0), pieces)
 
 
 def _rail_line(s: np.ndarray, above: np.ndarray, s_behind: np.ndarray, above_behind: np.ndarray) -> np.ndarray:
@@ -151,7 +161,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         rail_pts = np.zeros(len(s), bool)
         rail_pts[np.nonzero(top)[0][_rail_line(s[top], above[top], s[behind], above[behind])]] = True
         height = float(np.median(above[rail_pts])) if rail_pts.any() else None
-        longest = max(((b - a + 1) * BIN_M for a, b in _runs(s[rail_pts], gap=1)), default=0.0)
+        longest = _rail_seen(s[rail_pts])
         if longest < RAIL_RUN_M or not cfg.height_min_m <= height <= cfg.height_max_m:
             height = None
         elif is_wall and rail_pts.sum() < 3 * (behind & (np.abs(above - height) <= RAIL_HALF_M)).sum():
@@ -166,7 +176,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             low_cand = cand & (above < cfg.height_min_m - 0.05)
             posts = 0 if is_wall else _posts(s[low_cand], above[low_cand], cfg)
             if posts < 2:
-                log.debug("railing %s: no rail (longest %.2f m) and %d posts (wall %s)", outward, longest, posts,
+                log.debug("railing %s: no rail (seen along %.2f m) and %d posts (wall %s)", outward, longest, posts,
                           is_wall)
                 continue
         if _extent(s[cand]) < need:

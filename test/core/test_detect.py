@@ -215,11 +215,12 @@ def test_result_contract_keys():
 # side and a bare wall on the other (HDL descending 21, 31: the bare wall's range noise in front of
 # its face is no rail); walls and no rail in view (URG 95); a wall rail 8 cm off the wall, partly
 # beyond the 10 cm searched inside the flight's measured edge (URG 1045); posts only, the last
-# tread's and the landing's joined by range noise into half a metre of returns, no wall (URG 1075)
+# tread's and the landing's joined by range noise into half a metre of returns, no wall (URG 1075);
+# wall rails on both sides seen as a dashed line, one short piece per lidar ring (HDL 6030)
 @pytest.mark.parametrize("kind,seed,sensor", [("ascending", 5, "urg04lx"), ("pitched", 2, "hdl32e"),
                                               ("descending", 21, "hdl32e"), ("descending", 31, "hdl32e"),
                                               ("ascending", 95, "urg04lx"), ("ascending", 1045, "urg04lx"),
-                                              ("ascending", 1075, "urg04lx")])
+                                              ("ascending", 1075, "urg04lx"), ("ascending", 6030, "hdl32e")])
 def test_railing_sides(kind, seed, sensor):
     frame = simulate(random_scene(kind, seed, sensor), sensor)
     stair = _best(detect(frame.points, Config()))
