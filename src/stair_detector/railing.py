@@ -161,8 +161,8 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         rail_pts = np.zeros(len(s), bool)
         rail_pts[np.nonzero(top)[0][_rail_line(s[top], above[top], s[behind], above[behind])]] = True
         height = float(np.median(above[rail_pts])) if rail_pts.any() else None
-        longest = _rail_seen(s[rail_pts])
-        if longest < RAIL_RUN_M or not cfg.height_min_m <= height <= cfg.height_max_m:
+        seen_m = _rail_seen(s[rail_pts])
+        if seen_m < RAIL_RUN_M or not cfg.height_min_m <= height <= cfg.height_max_m:
             height = None
         elif is_wall and rail_pts.sum() < 3 * (behind & (np.abs(above - height) <= RAIL_HALF_M)).sum():
             # range noise scatters a wall's returns to both sides of its face; a rail stands
@@ -176,7 +176,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             low_cand = cand & (above < cfg.height_min_m - 0.05)
             posts = 0 if is_wall else _posts(s[low_cand], above[low_cand], cfg)
             if posts < 2:
-                log.debug("railing %s: no rail (seen along %.2f m) and %d posts (wall %s)", outward, longest, posts,
+                log.debug("railing %s: no rail (seen along %.2f m) and %d posts (wall %s)", outward, seen_m, posts,
                           is_wall)
                 continue
         if _extent(s[cand]) < need:
