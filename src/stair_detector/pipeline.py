@@ -280,6 +280,12 @@ MIN_BAND_DEPTH = 0.15
 # RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
 # noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
 MAX_LEVEL_RMS_M = 0.015
+# share of a flight's tread cells (4 cm, clear of its risers and sides) holding returns both above
+# and below the tread: none on the ascending flights found in 720 bench scenes, 4 to 67 % for
+# "treads" cut from a box's oblique vertical side
+MAX_WALLED_TREADS = 0.03
+WALL_CELL_M = 0.04
+SIDE_CLEARANCE_M = 0.06  # a flight's side boards and posts stand at its edges
 
 
 def _uphill(xy: np.ndarray, h: np.ndarray, min_grade: float = 0.1) -> Optional[np.ndarray]:
@@ -543,6 +549,32 @@ def _steps_are_flat(s, h, tj, rj, steps, max_tread_deg: float = 5.0, max_riser_d
     return abs(_pooled_slope(h, s, rj, steps)) <= np.tan(np.radians(max_riser_deg))
 
 
+def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
+    """Share of the levels' tread cells, in plan, that also hold returns both above and below the
+    level (5 cm to one rise less 2 cm off it). Away from its risers and the flight's sides a tread
+    has a riser's returns on one side at most; a box's oblique side, cut at the lattice levels,
+    passes for treads and has returns at every height through them."""
+    on_levels = np.isin(tj, levels)
+    if not on_levels.any():
+        return 0.0
+    lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
+    clear = interior & (lat > lat_lo + SIDE_CLEARANCE_M) & (lat < lat_hi - SIDE_CLEARANCE_M)
+    cell = np.floor(s / WALL_CELL_M).astype(np.int64) * 1_000_003 + np.floor(lat / WALL_CELL_M).astype(np.int64)
+    cells = walled = 0
+    for j in levels:
+        m = (tj == j) & clear
+        if m.sum() < 3:
+            continue
+        level = float(np.median(h[m]))
+        dh = h - level
+        above = (dh >= 0.05) & (dh <= r - 0.02)
+        below = (dh <= -0.05) & (dh >= -(r - 0.02))
+        level_cells = np.unique(cell[m])
+        cells += len(level_cells)
+        walled += int((np.isin(level_cells, cell[above]) & np.isin(level_cells, cell[below])).sum())
+    return walled / cells if cells else 0.0
+
+
 def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optional[np.ndarray]:
     """The climb direction of a flight seen from above, along which its tread strips are thinnest.
 
@@ -779,6 +811,8 @@ def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, t
     # their tilt: there the rise lattice check above is the test
     if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps):
         return _reject("treads not level or risers not upright")
+    if direction == "up" and _walled_treads(s, lat, h, tj, interior, [j for j in steps if j != 0], r) > MAX_WALLED_TREADS:
+        return _reject("returns above and below the treads: vertical sides cut at the levels")
     rise_m = float(np.mean(rises))
     run_m = float(np.mean(runs)) if runs else float(t)
     slope_deg = float(np.degrees(np.arctan2(rise_m, run_m)))

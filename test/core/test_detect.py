@@ -142,6 +142,15 @@ def test_stair_free_scenes_are_rejected(kind, seed):
     assert result.floor is not None  # the floor is still reported
 
 
+# a box seen at a corner by a low tilting laser: one side faces the sensor like a riser, the other,
+# oblique, cut at the lattice levels, passes for treads; its returns stand at every height above them
+@pytest.mark.parametrize("kind,seed", [("room", 2029), ("ramp", 3098), ("room", 6089)])
+def test_box_corner_is_no_flight(kind, seed):
+    frame = simulate(random_scene(kind, seed, "urg04lx"), "urg04lx")
+    assert not frame.truth.is_staircase
+    assert detect(frame.points, Config(seed=seed)).staircases == []
+
+
 def test_known_gravity_gives_the_same_flight():
     frame = simulate(random_scene("ascending", 4, "hdl32e"), "hdl32e")
     stair = _best(detect(frame.points, Config(), gravity=-np.asarray(frame.truth.up)))
