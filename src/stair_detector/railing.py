@@ -34,8 +34,9 @@ RAIL_PIECE_M = 0.1  # a lidar ring crosses a sloping rail in a piece at least th
 # 0.25 m apart and each smeared along the beam by range noise, join into half a metre
 WALL_RUN_M = 0.7
 POST_BINS = 4  # a post seen at an angle, with range noise, spans at most this many bins along the flight
-# a wall seen at grazing incidence shows as slivers, one per azimuth column, of a few returns each
-POST_MIN_RETURNS = 5
+# a wall seen at grazing incidence shows as slivers, one per azimuth column, of a few returns each;
+# a spinning lidar's rings, 10 cm apart a few metres off, leave four on a post below rail height
+POST_MIN_RETURNS = 4
 # a wall rail stands out this many times over the wall's own scatter in front of its face
 SCATTER_RATIO = 3.0
 

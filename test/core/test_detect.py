@@ -226,12 +226,13 @@ def test_result_contract_keys():
 # beyond the 10 cm searched inside the flight's measured edge (URG 1045); posts only, the last
 # tread's and the landing's joined by range noise into half a metre of returns, no wall (URG 1075);
 # wall rails on both sides seen as a dashed line, one short piece per lidar ring (HDL 6030); a rail
-# seen along its first 0.4 m only, beyond that above the lidar's view (HDL 6040)
+# seen along its first 0.4 m only, beyond that above the lidar's view (HDL 6040); posts with four
+# lidar returns each below rail height (HDL 3050)
 @pytest.mark.parametrize("kind,seed,sensor", [("ascending", 5, "urg04lx"), ("pitched", 2, "hdl32e"),
                                               ("descending", 21, "hdl32e"), ("descending", 31, "hdl32e"),
                                               ("ascending", 95, "urg04lx"), ("ascending", 1045, "urg04lx"),
                                               ("ascending", 1075, "urg04lx"), ("ascending", 6030, "hdl32e"),
-                                              ("ascending", 6040, "hdl32e")])
+                                              ("ascending", 6040, "hdl32e"), ("ascending", 3050, "hdl32e")])
 def test_railing_sides(kind, seed, sensor):
     frame = simulate(random_scene(kind, seed, sensor), sensor)
     stair = _best(detect(frame.points, Config()))
