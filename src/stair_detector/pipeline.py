@@ -559,19 +559,18 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
         return 0.0
     lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
     clear = interior & (lat > lat_lo + SIDE_CLEARANCE_M) & (lat < lat_hi - SIDE_CLEARANCE_M)
-    cell = np.floor(s / WALL_CELL_M).astype(np.int64) * 1_000_003 + np.floor(lat / WALL_CELL_M).astype(np.int64)
+    cell, n_cells = geo.cell_ids(np.column_stack([s, lat]), WALL_CELL_M)
     cells = walled = 0
     for j in levels:
         m = (tj == j) & clear
         if m.sum() < 3:
             continue
-        level = float(np.median(h[m]))
-        dh = h - level
-        above = (dh >= 0.05) & (dh <= r - 0.02)
-        below = (dh <= -0.05) & (dh >= -(r - 0.02))
+        dh = h - float(np.median(h[m]))
+        has_above = np.bincount(cell[(dh >= 0.05) & (dh <= r - 0.02)], minlength=n_cells) > 0
+        has_below = np.bincount(cell[(dh <= -0.05) & (dh >= -(r - 0.02))], minlength=n_cells) > 0
         level_cells = np.unique(cell[m])
         cells += len(level_cells)
-        walled += int((np.isin(level_cells, cell[above]) & np.isin(level_cells, cell[below])).sum())
+        walled += int((has_above[level_cells] & has_below[level_cells]).sum())
     return walled / cells if cells else 0.0
 
 
