@@ -66,11 +66,16 @@ def _runs(s: np.ndarray, gap: int = 0) -> list:
     return [(int(b[i]), int(b[j])) for i, j in zip(starts, ends)]
 
 
+def _run_lengths(s: np.ndarray, gap: int = 0) -> list:
+    """Lengths along the flight (m) of the runs of occupied bins, bridging up to `gap` empty bins."""
+    return [(b - a + 1) * BIN_M for a, b in _runs(s, gap)]
+
+
 def _rail_seen(s: np.ndarray) -> float:
     """Length along the flight over which the rail is seen: its longest unbroken run, or its pieces
     together. Each ring of a spinning lidar crosses a sloping rail once, in a short piece, so a
     rail several metres off is seen as a dashed line; a post's top, narrower than a piece, adds nothing."""
-    lengths = [(b - a + 1) * BIN_M for a, b in _runs(s, gap=1)]
+    lengths = _run_lengths(s, gap=1)
     pieces = sum(x for x in lengths if x >= RAIL_PIECE_M - 1e-9)
     return max(max(lengths, default=0.0), pieces)
 
@@ -143,7 +148,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             continue
         low = structure & (above < cfg.height_min_m - 0.1)
         # a wall runs on below rail height wherever the band is seen at all; posts leave gaps
-        wall_run = max(((b - a + 1) * BIN_M for a, b in _runs(s[low], gap=1)), default=0.0)
+        wall_run = max(_run_lengths(s[low], gap=1), default=0.0)
         high = band & (above > cfg.height_max_m + 0.3) & (above < WALL_TOP_M)
         is_wall = wall_run >= WALL_RUN_M or high.sum() > cfg.max_wall_fraction * count
         if is_wall:
