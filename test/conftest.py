@@ -14,8 +14,27 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
-# beside the checkout, as on the project's machines; a clone elsewhere names it in the environment
-REALDATA = Path(os.environ.get("STAIR_DETECTOR_REALDATA", REPO.parent / "shared" / "realdata"))
+
+
+def _realdata_dir() -> Path:
+    """The real recorded clouds: where STAIR_DETECTOR_REALDATA points; else beside the checkout, as
+    on the project's machines; else beside the checkout this one was cloned from (a clone made
+    into /tmp from the project's folder)."""
+    if "STAIR_DETECTOR_REALDATA" in os.environ:
+        return Path(os.environ["STAIR_DETECTOR_REALDATA"])
+    beside = REPO.parent / "shared" / "realdata"
+    if beside.is_dir():
+        return beside
+    origin = subprocess.run(["git", "-C", str(REPO), "remote", "get-url", "origin"], capture_output=True,
+                            text=True).stdout.strip()
+    if origin and Path(origin).is_dir():
+        cloned_from = Path(origin).resolve().parent / "shared" / "realdata"
+        if cloned_from.is_dir():
+            return cloned_from
+    return beside
+
+
+REALDATA = _realdata_dir()
 if str(SRC) not in sys.path:
     sys.path.insert(0, str(SRC))
 
@@ -74,6 +93,6 @@ def ros_master(monkeypatch, tmp_path):
 @pytest.fixture
 def realdata() -> Path:
     if not REALDATA.is_dir():
-        pytest.fail(f"{REALDATA} is missing: the real recorded clouds live in ../shared/realdata "
-                    "(or where STAIR_DETECTOR_REALDATA points)")
+        pytest.fail(f"{REALDATA} is missing: the real recorded clouds live in ../shared/realdata, beside "
+                    "this checkout or the one it was cloned from (or where STAIR_DETECTOR_REALDATA points)")
     return REALDATA
