@@ -106,8 +106,8 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
     if not row["is_staircase"]:
         return row
     # a flight with fewer visible steps than any detector could call a flight (the simulator's
-    # rule: a step is seen with 8 returns on it) is out of sight: finding it is a bonus, missing
-    # it no miss
+    # rule, truth.step_seen: 8 returns on a step's riser or on the two levels it joins) is out of
+    # sight: finding it is a bonus, missing it no miss
     row["in_sight"] = int(gt.get("steps_visible") or 0) >= MIN_VISIBLE_STEPS
     mids = _truth_midpoints(gt)
     located = [(d, i) for i, s in enumerate(stairs)

@@ -8,12 +8,13 @@ the tilting laser: the simulator's direct sweep cloud, base frame; and, when
 through `SweepAssembler` as the "urg04lx/assembled" source). Each cloud goes through `detect()`;
 `accuracy.evaluate` matches the reported staircases to the truth. Printed per method, split by
 kind and source: recall (over the flights in sight, "seen": at least 2 steps visible by the
-simulator's rule of 8 returns a step) and precision (any staircase reported on a ramp or room scene is a false
-positive), median / p90 |error| of width, rise, run, slope and height, exact visible step count,
-exact railing sides, exact direction; then each target (recall >= 0.95, precision >= 0.98, median
-width <= 3 cm, rise <= 1 cm, run <= 2 cm, slope <= 1.5 deg, p90 within 3x those, steps and railing
-exact >= 90 %) marked PASS or FAIL. The thesis method runs on the first `--thesis-scenes` scenes
-only (default 20: it takes seconds per cloud).
+simulator's rule: 8 returns on a step's riser or on the two levels it joins) and precision (any
+staircase reported on a ramp or room scene is a false positive), median / p90 |error| of width,
+rise, run, slope and height, exact visible step count, exact railing sides, exact direction; then
+each target (recall >= 0.95, precision >= 0.98, median width <= 3 cm, rise <= 1 cm, run <= 2 cm,
+slope <= 1.5 deg, p90 within 3x those, steps and railing exact >= 90 %) marked PASS or FAIL. The
+thesis method runs on the first `--thesis-scenes` scenes only (default 20: it takes seconds per
+cloud).
 
 Speed: median `detect()` time and the median of every stage (DetectionResult.stage_ms) over
 `--speed-frames` HDL-32E frames (about 69,000 points) and as many tilting-laser sweeps, in this

@@ -13,6 +13,7 @@ from stair_detector.simulate import (KINDS, SENSORS, URG_BEAMS, VISIBLE_MIN_HITS
                                      simulate_drive, validate_spec)
 from stair_detector.simulate.scenes import (BOX, FLOOR, LANDING, RAILING, RISER, TREAD, flight_pose_W, pose,
                                             transform)
+from stair_detector.simulate.truth import step_seen
 
 # HDL-32E user's manual, vertical angle of each laser, lowest first.
 MANUAL_DEG = [-30.67, -29.33, -28.00, -26.67, -25.33, -24.00, -22.67, -21.33, -20.00, -18.67, -17.33, -16.00,
@@ -150,6 +151,21 @@ def test_descending_truth():
     assert np.linalg.norm((n2 - n1) - np.dot(n2 - n1, up) * up) == pytest.approx(0.32)
     # from above, the treads are seen and the risers face away
     assert sum(t.step_tread_hits) > 100 and sum(t.step_riser_hits) == 0
+
+
+def test_step_seen_is_the_detectors_rule():
+    assert step_seen(VISIBLE_MIN_HITS, 0, 0)  # a riser alone
+    assert not step_seen(VISIBLE_MIN_HITS - 1, 0, 0)
+    # two levels of a few returns each: a far tread seen from the landing above
+    assert step_seen(0, 4, 4) and not step_seen(0, 3, 40) and not step_seen(0, 40, 3)
+    assert step_seen(0, 0, 8, standing_level="upper") and not step_seen(0, 0, 7, standing_level="upper")
+
+
+def test_far_descending_steps_count_with_their_levels_together():
+    # HDL-32E from a landing: the flight's 13 steps carry on down, the last treads hit 6 to 8 times
+    t = simulate(random_scene("descending", 6071, "hdl32e"), "hdl32e", 6071).truth
+    assert t.steps_total == 13 and t.steps_visible == 13
+    assert min(t.step_tread_hits) < VISIBLE_MIN_HITS and sum(t.step_riser_hits) == 0
 
 
 def test_pitched_up_vector_tilts_with_the_pitch():

@@ -8,8 +8,9 @@ World frame W: z up, floor z = 0. An ascending flight's first riser is at x = st
 climbing along +x, centred at y = lateral_offset_m, yawed by yaw_deg about that riser's centre.
 A descending flight's drop edge is at x = start_distance_m and the sensor stands on its top landing.
 Everything a frame returns is in its cloud's frame: the HDL-32E's sensor frame, or the tilting
-URG's pan-tilt base frame (REP 103). Truth conventions (step numbering, left/right, visibility with
-VISIBLE_MIN_HITS = 8 returns per step) are in `stair_detector.simulate.truth`.
+URG's pan-tilt base frame (REP 103). Truth conventions (step numbering, left/right, a step visible
+with VISIBLE_MIN_HITS = 8 returns on its riser or on the two levels it joins) are in
+`stair_detector.simulate.truth`.
 Deterministic: the same spec and seed give identical arrays. Core layer: numpy and open3d only.
 """
 from __future__ import annotations

@@ -21,9 +21,21 @@ import numpy as np
 
 from .scenes import FLOOR, LANDING, POST, RAILING, RISER, STAIR_KINDS, TREAD, SceneMesh, transform
 
-# a step is visible when its tread and riser together got this many returns: the detector's own
-# rule for a step it has seen (StairsConfig.min_step_points, default 8)
+# a step is visible when its riser got this many returns, or the two levels it joins did together,
+# each at least half of it (the level the robot stands on always counts as seen): the detector's own
+# rule for a step it has seen (StairsConfig.min_step_points, default 8; pipeline._measure)
 VISIBLE_MIN_HITS = 8
+VISIBLE_LEVEL_MIN_HITS = max(VISIBLE_MIN_HITS // 2, 3)
+
+
+def step_seen(riser_hits: int, upper_hits: int, lower_hits: int, standing_level: Optional[str] = None) -> bool:
+    """The detector's rule: riser k alone, or the levels below and above it (standing_level "upper"
+    or "lower": that one is the robot's own floor or landing, always seen)."""
+    if riser_hits >= VISIBLE_MIN_HITS:
+        return True
+    upper_ok = standing_level == "upper" or upper_hits >= VISIBLE_LEVEL_MIN_HITS
+    lower_ok = standing_level == "lower" or lower_hits >= VISIBLE_LEVEL_MIN_HITS
+    return upper_ok and lower_ok and upper_hits + lower_hits >= VISIBLE_MIN_HITS
 
 
 def _r(v, digits=4):
@@ -135,26 +147,29 @@ def compute_truth(mesh: SceneMesh, sensor: str, sensor_pose_W: np.ndarray, point
         order = ahead
         first = ahead[0] if ahead else None
         side = 1.0
-    tread_hits, riser_hits, nosings = [], [], []
+    # returns on level k: the floor's run in front of riser 1 (k = 0), tread k, the landing's first run (k = n)
+    x0 = (n - 1) * r
+    level_hits = ([int(np.count_nonzero((labels == FLOOR) & on_flight & (pts_F[:, 0] >= -r) & (pts_F[:, 0] < 0)))]
+                  + [int(np.count_nonzero((labels == TREAD) & (steps == k))) for k in range(1, n)]
+                  + [int(np.count_nonzero((labels == LANDING) & (pts_F[:, 0] >= x0) & (pts_F[:, 0] < x0 + r)))])
+    tread_hits, riser_hits, nosings, seen = [], [], [], []
     for k in order:
         riser = int(np.count_nonzero((labels == RISER) & (steps == k)))
-        if descending:
-            below = k - 1  # the surface the drop over riser k lands on
-            if below >= 1:
-                tread = int(np.count_nonzero((labels == TREAD) & (steps == below)))
-            else:
-                tread = int(np.count_nonzero((labels == FLOOR) & on_flight & (pts_F[:, 0] >= -r) & (pts_F[:, 0] < 0)))
-        elif k < n:
-            tread = int(np.count_nonzero((labels == TREAD) & (steps == k)))
-        else:
-            x0 = (n - 1) * r
-            tread = int(np.count_nonzero((labels == LANDING) & (pts_F[:, 0] >= x0) & (pts_F[:, 0] < x0 + r)))
-        tread_hits.append(tread)
+        # the tread a step leads onto: the one below its drop going down, the one on top going up
+        tread_hits.append(level_hits[k - 1] if descending else level_hits[k])
         riser_hits.append(riser)
+        # the robot stands on the landing above a descending flight, on the floor or on the tread
+        # before the first riser ahead of an ascending one
+        standing = None if k != first else "upper" if descending else "lower"
+        seen.append(step_seen(riser, level_hits[k], level_hits[k - 1], standing))
         left = transform(T_SF, [(k - 1) * r, side * hw, k * h])
         right = transform(T_SF, [(k - 1) * r, -side * hw, k * h])
         nosings.append((tuple(left), tuple(right)))
-    seen = [t + rr >= VISIBLE_MIN_HITS for t, rr in zip(tread_hits, riser_hits)]
+    first_seen = seen.index(True) if any(seen) else None
+    if not descending and first_seen and tread_hits[first_seen - 1] >= VISIBLE_MIN_HITS:
+        # a tread seen well stands on its riser even when that riser and the level before it are
+        # hidden under the sensor (a robot pitched on the flight), as the detector reads it
+        seen[first_seen - 1] = True
     first_visible = seen.index(True) + 1 if any(seen) else None
     visible = 0
     if first_visible is not None:
