@@ -158,7 +158,9 @@ def test_step_seen_is_the_detectors_rule():
     assert not step_seen(VISIBLE_MIN_HITS - 1, 0, 0)
     # two levels of a few returns each: a far tread seen from the landing above
     assert step_seen(0, 4, 4) and not step_seen(0, 3, 40) and not step_seen(0, 40, 3)
-    assert step_seen(0, 0, 8, standing_level="upper") and not step_seen(0, 0, 7, standing_level="upper")
+    # the landing the robot stands on is the detector's floor: the tread below must be seen alone
+    assert step_seen(0, 900, 8, standing_level="upper") and not step_seen(0, 900, 7, standing_level="upper")
+    assert step_seen(0, 8, 900, standing_level="lower") and not step_seen(0, 7, 900, standing_level="lower")
 
 
 def test_far_descending_steps_count_with_their_levels_together():

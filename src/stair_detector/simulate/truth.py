@@ -22,20 +22,23 @@ import numpy as np
 from .scenes import FLOOR, LANDING, POST, RAILING, RISER, STAIR_KINDS, TREAD, SceneMesh, transform
 
 # a step is visible when its riser got this many returns, or the two levels it joins did together,
-# each at least half of it (the level the robot stands on always counts as seen): the detector's own
-# rule for a step it has seen (StairsConfig.min_step_points, default 8; pipeline._measure)
+# each at least half of it: the detector's own rule for a step it has seen
+# (StairsConfig.min_step_points, default 8; pipeline._measure). The level the robot stands on is
+# always seen but adds nothing: the detector takes it for the floor, not for a step's level
 VISIBLE_MIN_HITS = 8
 VISIBLE_LEVEL_MIN_HITS = max(VISIBLE_MIN_HITS // 2, 3)
 
 
 def step_seen(riser_hits: int, upper_hits: int, lower_hits: int, standing_level: Optional[str] = None) -> bool:
     """The detector's rule: riser k alone, or the levels below and above it (standing_level "upper"
-    or "lower": that one is the robot's own floor or landing, always seen)."""
+    or "lower": that one is the robot's own floor or landing, seen but not counted)."""
     if riser_hits >= VISIBLE_MIN_HITS:
         return True
-    upper_ok = standing_level == "upper" or upper_hits >= VISIBLE_LEVEL_MIN_HITS
-    lower_ok = standing_level == "lower" or lower_hits >= VISIBLE_LEVEL_MIN_HITS
-    return upper_ok and lower_ok and upper_hits + lower_hits >= VISIBLE_MIN_HITS
+    if standing_level == "upper":
+        return lower_hits >= VISIBLE_MIN_HITS
+    if standing_level == "lower":
+        return upper_hits >= VISIBLE_MIN_HITS
+    return min(upper_hits, lower_hits) >= VISIBLE_LEVEL_MIN_HITS and upper_hits + lower_hits >= VISIBLE_MIN_HITS
 
 
 def _r(v, digits=4):
