@@ -160,6 +160,12 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
             best = fit
     if best is not None and risers_in_view:
         best = _resolve_alias(best, s, h, weight, cfg, tol_tread, tol_riser)
+    elif best is not None:
+        # seen from above, a lattice of every other tread (twice the rise and run) holds an
+        # unbroken run of strips too; the true one holds the strips in between as well
+        half = _refine(s, h, weight, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
+        if half is not None and half.score > best.score:
+            best = half
     return best
 
 
@@ -306,6 +312,25 @@ def _rise_from_risers(h: np.ndarray, j: np.ndarray) -> Optional[float]:
     return 0.5 * (lo + hi) if hi >= lo else lo
 
 
+def _nosing_line(js: np.ndarray, ss: np.ndarray) -> tuple:
+    """(run, a) of the line ss = a + run * js through the strips' nosings, robust to a stray strip.
+
+    A level's strip holds whatever lies at its height: a far surface at that height puts its
+    front edge metres off, and one such strip tilts a least-squares line through a dozen good
+    ones by a whole run at the landing. The median pairwise slope and intercept pick the line; the
+    strips within half a run of it are fitted again.
+    """
+    if len(js) >= 3:
+        i, k = np.triu_indices(len(js), 1)
+        run = float(np.median((ss[k] - ss[i]) / (js[k] - js[i])))
+        a = float(np.median(ss - run * js))
+        near = np.abs(ss - (a + run * js)) <= 0.5 * abs(run)
+        if 2 <= near.sum() < len(js):
+            js, ss = js[near], ss[near]
+    run, a = np.polyfit(js, ss, 1)
+    return float(run), float(a)
+
+
 def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
     """A lattice worth refining: within half again of the accepted rise and run ranges."""
     return 0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m
@@ -344,7 +369,7 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             # each tread's nosing is its edge toward the level below, the lowest abscissa of its points
             js = np.array([j for j, _, _ in strips], float)
             ss = np.array([e for _, e, _ in strips])
-            new_t, new_a = (float(v) for v in np.polyfit(js, ss, 1))
+            new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
             A = np.stack([np.ones(len(jr)), jr.astype(float)], axis=1)
             w = np.sqrt(weight[rsel])

@@ -82,6 +82,20 @@ def test_descending_flight_counted_to_its_far_end(seed, sensor):
     assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
 
 
+# pool scenes: URG 6036 was fitted at twice the rise and run (every other tread is an unbroken run
+# of strips too); URG 6116 and HDL 5071 had a far strip at a tread's height (another surface) that
+# tilted the line through the treads' nosings by a whole run at the landing. The lattice is
+# asserted; the widths of 6036 and 5071 are still 15 and 27 cm off (the ring arcs' extent)
+@pytest.mark.parametrize("seed,sensor", [(6036, "urg04lx"), (6116, "urg04lx"), (5071, "hdl32e")])
+def test_descending_lattice_from_every_tread(seed, sensor):
+    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "down" and stair.steps == truth.steps_visible
+    for key in ("rise_m", "run_m", "slope_deg"):
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+
+
 # the benchmark's scenes 61 and 91: a flight between side walls seen from its landing by the
 # HDL-32E, each tread a short ring arc that reaches neither wall (91 was measured 0.8 m too narrow)
 @pytest.mark.parametrize("seed", [61, 91])
