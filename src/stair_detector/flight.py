@@ -160,9 +160,11 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
             best = fit
     if best is not None and risers_in_view:
         best = _resolve_alias(best, s, h, weight, cfg, tol_tread, tol_riser)
-    elif best is not None:
+    elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:
         # seen from above, a lattice of every other tread (twice the rise and run) holds an
-        # unbroken run of strips too; the true one holds the strips in between as well
+        # unbroken run of strips too; the true one holds the strips in between as well. Only
+        # within the accepted ranges: half a small rise puts a level within the tolerance of
+        # nearly every height, and some clutter makes a strip there
         half = _refine(s, h, weight, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
         if half is not None and half.score > best.score:
             best = half

@@ -84,9 +84,10 @@ def test_descending_flight_counted_to_its_far_end(seed, sensor):
 
 # pool scenes: URG 6036 was fitted at twice the rise and run (every other tread is an unbroken run
 # of strips too); URG 6116 and HDL 5071 had a far strip at a tread's height (another surface) that
-# tilted the line through the treads' nosings by a whole run at the landing. The lattice is
-# asserted; the widths of 6036 and 5071 are still 15 and 27 cm off (the ring arcs' extent)
-@pytest.mark.parametrize("seed,sensor", [(6036, "urg04lx"), (6116, "urg04lx"), (5071, "hdl32e")])
+# tilted the line through the treads' nosings by a whole run at the landing; HDL 4081 (rise 0.14 m)
+# must not be halved to a rise under rise_min_m. The lattice is asserted; the widths of 6036 and
+# 5071 are still 15 and 27 cm off (the ring arcs' extent)
+@pytest.mark.parametrize("seed,sensor", [(6036, "urg04lx"), (6116, "urg04lx"), (5071, "hdl32e"), (4081, "hdl32e")])
 def test_descending_lattice_from_every_tread(seed, sensor):
     frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
     stair = _best(detect(frame.points, Config(seed=seed)))
