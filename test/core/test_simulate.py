@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from stair_detector.config import Config
 from stair_detector.errors import StairDetectorError
 from stair_detector.simulate import (KINDS, SENSORS, URG_BEAMS, VISIBLE_MIN_HITS, SceneSpec, SimulationError,
                                      StairSpec, build_mesh, random_scene, scan_hdl32e, scan_tilting_urg, simulate,
@@ -161,6 +162,19 @@ def test_step_seen_is_the_detectors_rule():
     # the landing the robot stands on is the detector's floor: the tread below must be seen alone
     assert step_seen(0, 900, 8, standing_level="upper") and not step_seen(0, 900, 7, standing_level="upper")
     assert step_seen(0, 8, 900, standing_level="lower") and not step_seen(0, 7, 900, standing_level="lower")
+
+
+def test_visibility_uses_the_detectors_default_step_points():
+    assert VISIBLE_MIN_HITS == Config().stairs.min_step_points
+
+
+def test_pitched_step_whose_riser_is_hidden_under_the_sensor_is_visible():
+    # tilting laser pitched on a flight: the first step ahead shows its tread (2103 returns) but
+    # neither its riser nor the level before it, which lie under the sensor; the detector counts it
+    t = simulate(random_scene("pitched", 2037, "urg04lx"), "urg04lx", 2037).truth
+    first = t.first_visible_step - 1
+    assert t.step_riser_hits[first] == 0 and t.step_tread_hits[first] >= VISIBLE_MIN_HITS
+    assert t.step_riser_hits[first + 1] >= VISIBLE_MIN_HITS and t.steps_visible == 7
 
 
 def test_far_descending_steps_count_with_their_levels_together():
