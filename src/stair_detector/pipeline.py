@@ -360,6 +360,10 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     is_tall = np.zeros(len(g_pts), bool)
     is_tall[candidates[tall]] = True
+    # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
+    # rail, but its returns still show the step
+    overhung = np.zeros(len(g_pts), bool)
+    overhung[candidates[tall & _overhung_free(g_pts[candidates])]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
@@ -369,7 +373,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
         if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
             continue
-        stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config)
+        stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config)
         if stair is not None:
             fits.append(stair)
             if stair[1].confidence >= 0.7:
@@ -456,6 +460,25 @@ def _footprint(xy: np.ndarray, frame: FlightFrame, s_margin_m: float, lat_margin
             & (lat > frame.lat_lo - lat_margin_m) & (lat < frame.lat_hi + lat_margin_m))
 
 
+def _overhung_free(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45,
+                   max_gap_m: float = 0.3) -> np.ndarray:
+    """Points not part of a tall structure when judged by column: in each map cell, the lowest
+    column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can."""
+    inverse, _ = geo.cell_ids(p[:, :2], cell_m)
+    order = np.lexsort((p[:, 2], inverse))
+    z, cell = p[order, 2], inverse[order]
+    new_column = np.ones(len(z), bool)
+    new_column[1:] = (cell[1:] != cell[:-1]) | (np.diff(z) > max_gap_m)
+    starts = np.flatnonzero(new_column)
+    ends = np.append(starts[1:], len(z)) - 1
+    lowest = np.ones(len(starts), bool)
+    lowest[1:] = cell[starts[1:]] != cell[starts[:-1]]
+    free_column = (z[ends] - z[starts] <= max_extent_m) & lowest
+    free = np.empty(len(p), bool)
+    free[order] = free_column[np.cumsum(new_column) - 1]
+    return free
+
+
 def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45) -> np.ndarray:
     """Points in map cells whose content spans more height than a riser can: walls, posts, furniture.
 
@@ -470,9 +493,9 @@ def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0
     return (hi - lo)[inverse] > max_extent_m
 
 
-def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, config):
-    stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, (s_box[0] - 1.5, s_box[1] + 3.0),
-                          R, config)
+def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
+    stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box,
+                          (s_box[0] - 1.5, s_box[1] + 3.0), R, config)
     if stair is None or stair[1].direction != "down" or len(stair[2]) == 0:
         return stair
     # a descending flight drops away from the sensor, where its far treads hold few returns and
@@ -480,13 +503,13 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_box, R, 
     # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
     frame = stair[3]
     s_steps = g_pts[stair[2], :2] @ frame.d
-    longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
+    longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
     return longer if longer is not None and longer[1].steps > stair[1].steps else stair
 
 
-def _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_range, R, config, lattice=None):
+def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_range, R, config, lattice=None):
     """(_measure's result or None, the profile fit or None) of the candidates in a box along d; with
     `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
     cfg = config.stairs
@@ -516,7 +539,7 @@ def _fit_box(g_pts, g_nrm, candidates, is_tall, floor_h, d, lat_box, s_range, R,
     fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
+    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -667,8 +690,9 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     return edges[0], edges[1]
 
 
-def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser):
-    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers."""
+def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser):
+    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
+    `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
     p = g_pts[idx]
     s = p[:, :2] @ d
@@ -679,17 +703,21 @@ def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, t
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points
 
+    countable = (weight > 0) | overhung
+    tj_seen = np.where(countable, fit.tread_all, NONE)
+    rj_seen = np.where(countable, fit.riser_all, NONE)
+
     # step j is riser j with the level j above it (the floor is level 0)
     def level_seen(j):
-        return j == 0 or (tj == j).sum() >= max(min_pts // 2, 3)
+        return j == 0 or (tj_seen == j).sum() >= max(min_pts // 2, 3)
 
     def seen(j):
         # a riser of its own, or the two levels it joins (seen from above, risers hide)
-        return (rj == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
-                                               and (tj == j).sum() + (tj == j - 1).sum() >= min_pts)
+        return (rj_seen == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
+                                                    and (tj_seen == j).sum() + (tj_seen == j - 1).sum() >= min_pts)
 
     # the longest run of seen steps; a robot already on the flight sees it begin above the floor
-    observed = np.concatenate([tj[tj != NONE], rj[rj != NONE]])
+    observed = np.concatenate([tj_seen[tj_seen != NONE], rj_seen[rj_seen != NONE]])
     observed_at = (tj != NONE) | (rj != NONE)
     if len(observed) == 0:
         return _reject("no step element seen")
@@ -710,7 +738,7 @@ def _measure(fit, d, idx, weight, g_pts, g_nrm, floor_h, R, config, tol_tread, t
     pitched = R[2, 2] <= np.cos(np.radians(PITCHED_DEG))  # up's angle to the cloud's z axis
     # (ahead of the sensor, at s = 0, below a flight that climbs from there)
     before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
-    if (j_lo - 1 >= 1 or before_flight) and (tj == j_lo - 1).sum() >= min_pts:
+    if (j_lo - 1 >= 1 or before_flight) and (tj_seen == j_lo - 1).sum() >= min_pts:
         # a level above the floor stands on a riser, even one hidden under the sensor (a robot
         # pitched on the flight sees the tread before it, not the step below that); so does a
         # level below the floor that a pitched robot sees before the flight's first riser

@@ -97,6 +97,16 @@ def test_descending_lattice_from_every_tread(seed, sensor):
         assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
 
 
+# pool scenes with a handrail over the treads (URG 5076, descending) or beside a pitched HDL-32E's
+# view (6112): a tread shares its map cells with the rail above, which makes them tall and the tread
+# weightless; its returns still show the step, and the flight is counted to its end
+@pytest.mark.parametrize("kind,seed,sensor", [("descending", 5076, "urg04lx"), ("pitched", 6112, "hdl32e")])
+def test_steps_under_a_handrail_are_counted(kind, seed, sensor):
+    frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.steps == frame.truth.steps_visible, (stair.steps, frame.truth.steps_visible)
+
+
 # the benchmark's scenes 61 and 91: a flight between side walls seen from its landing by the
 # HDL-32E, each tread a short ring arc that reaches neither wall (91 was measured 0.8 m too narrow)
 @pytest.mark.parametrize("seed", [61, 91])
