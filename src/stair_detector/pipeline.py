@@ -363,7 +363,8 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    overhung[candidates[tall & _overhung_free(g_pts[candidates])]] = True
+    in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
+    overhung[in_tall_cells[_overhung_free(g_pts[in_tall_cells])]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
@@ -465,7 +466,11 @@ def _overhung_free(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.4
     """Points not part of a tall structure when judged by column: in each map cell, the lowest
     column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can."""
     inverse, _ = geo.cell_ids(p[:, :2], cell_m)
-    order = np.lexsort((p[:, 2], inverse))
+    if len(p) == 0:
+        return np.zeros(0, bool)
+    z_rel = p[:, 2] - p[:, 2].min()
+    # by cell, then by height: one sort on a packed key, several times faster than np.lexsort
+    order = np.argsort(inverse * (float(z_rel.max()) + 1.0) + z_rel)
     z, cell = p[order, 2], inverse[order]
     new_column = np.ones(len(z), bool)
     new_column[1:] = (cell[1:] != cell[:-1]) | (np.diff(z) > max_gap_m)
