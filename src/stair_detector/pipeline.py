@@ -358,13 +358,13 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         return []  # nothing stands off the floor
     tall = _tall_structures(g_pts[candidates])
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
+    in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
-    is_tall[candidates[tall]] = True
+    is_tall[in_tall_cells] = True
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
-    overhung[in_tall_cells[_overhung_free(g_pts[in_tall_cells])]] = True
+    overhung[in_tall_cells[_lowest_short_columns(g_pts[in_tall_cells])]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
@@ -461,11 +461,16 @@ def _footprint(xy: np.ndarray, frame: FlightFrame, s_margin_m: float, lat_margin
             & (lat > frame.lat_lo - lat_margin_m) & (lat < frame.lat_hi + lat_margin_m))
 
 
-def _overhung_free(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45,
-                   max_gap_m: float = 0.3) -> np.ndarray:
+# map cells in which walls, posts and furniture are told from steps: what spans more height in
+# one cell than a riser can is tall
+TALL_CELL_M = 0.1
+TALL_EXTENT_M = 0.45
+
+
+def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     """Points not part of a tall structure when judged by column: in each map cell, the lowest
     column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can."""
-    inverse, _ = geo.cell_ids(p[:, :2], cell_m)
+    inverse, _ = geo.cell_ids(p[:, :2], TALL_CELL_M)
     if len(p) == 0:
         return np.zeros(0, bool)
     z_rel = p[:, 2] - p[:, 2].min()
@@ -478,24 +483,24 @@ def _overhung_free(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.4
     ends = np.append(starts[1:], len(z)) - 1
     lowest = np.ones(len(starts), bool)
     lowest[1:] = cell[starts[1:]] != cell[starts[:-1]]
-    free_column = (z[ends] - z[starts] <= max_extent_m) & lowest
+    free_column = (z[ends] - z[starts] <= TALL_EXTENT_M) & lowest
     free = np.empty(len(p), bool)
     free[order] = free_column[np.cumsum(new_column) - 1]
     return free
 
 
-def _tall_structures(p: np.ndarray, cell_m: float = 0.1, max_extent_m: float = 0.45) -> np.ndarray:
+def _tall_structures(p: np.ndarray) -> np.ndarray:
     """Points in map cells whose content spans more height than a riser can: walls, posts, furniture.
 
     They are kept out of the direction seeds and carry no weight in the profile fit, since a wall
     at the back of a room faces the sensor exactly like a riser does.
     """
-    inverse, n = geo.cell_ids(p[:, :2], cell_m)
+    inverse, n = geo.cell_ids(p[:, :2], TALL_CELL_M)
     hi = np.full(n, -np.inf)
     lo = np.full(n, np.inf)
     np.maximum.at(hi, inverse, p[:, 2])
     np.minimum.at(lo, inverse, p[:, 2])
-    return (hi - lo)[inverse] > max_extent_m
+    return (hi - lo)[inverse] > TALL_EXTENT_M
 
 
 def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
