@@ -516,7 +516,9 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, 
     longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
-    return longer if longer is not None and longer[1].steps > stair[1].steps else stair
+    # with as many steps, the fit that scores higher (confidence times the returns it explains)
+    better = longer is not None and (longer[1].steps, longer[0]) > (stair[1].steps, stair[0])
+    return longer if better else stair
 
 
 def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_range, R, config, lattice=None):

@@ -268,3 +268,13 @@ def test_railing_sides(kind, seed, sensor):
         assert rail.height_m is None or abs(rail.height_m - t.railing_height_m) < 0.1, rail.height_m
     if stair.railings:
         assert stair.railing_height_m is None or abs(stair.railing_height_m - t.railing_height_m) < 0.1
+
+
+# URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
+# first box's fit and scores higher (confidence 0.77 against 0.46); the first box's fit, which was
+# kept, measured the 1.53 m flight 4.1 m wide
+def test_descending_lattice_carried_on_wins_a_tie_in_steps():
+    frame = simulate(random_scene("descending", 9116, "urg04lx"), "urg04lx", 9116)
+    stair = _best(detect(frame.points, Config(seed=9116)))
+    assert stair.steps == frame.truth.steps_visible
+    assert abs(stair.width_m - frame.truth.width_m) < 0.1, (stair.width_m, frame.truth.width_m)
