@@ -147,7 +147,13 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     r = float(np.clip(thickness / 0.94, cfg.rise_min_m * 0.7, cfg.rise_max_m * 1.2))
     # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
     a = -c0 / tan_a
-    starts = [(r_try / tan_a, r_try) for r_try in _rise_candidates(h, weight, r, cfg)]
+    rises = _rise_candidates(h, weight, r, cfg)
+    if not risers_in_view:
+        # seen from above, the floor below the flight holds most returns and lends its weight to
+        # every period: the heights at which levels lie, however many returns each holds, show the rise
+        by_presence = _rise_candidates(h, weight, r, cfg, presence=True)
+        rises += [c for c in by_presence if all(abs(c - p) > 0.004 for p in rises)]
+    starts = [(r_try / tan_a, r_try) for r_try in rises]
     if not risers_in_view:
         # the treads' edges set the run from the first pass; the band's slope, smeared by the
         # landing and the floor below, can only spoil the start
@@ -209,14 +215,19 @@ def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> 
     return best
 
 
-def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.01) -> np.ndarray:
+def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.01,
+                 presence: bool = False) -> np.ndarray:
     """|mean of exp(2 pi i v / period)| for each period, over a weighted histogram of the values
-    (a few hundred bins instead of every point)."""
+    (a few hundred bins instead of every point); `presence` counts each bin once, however many
+    returns it holds, so that one crowded value does not drown the others."""
     total = weight.sum()
     if total <= 0:
         return np.zeros(len(periods))
     lo = values.min()
     hist = np.bincount(((values - lo) / bin_m).astype(np.int64), weights=weight)
+    if presence:
+        hist = (hist > 0).astype(float)
+        total = hist.sum()
     centres = lo + (np.arange(len(hist)) + 0.5) * bin_m
     keep = hist > 0
     angle = (2 * np.pi) * centres[keep][None, :] / periods[:, None]
@@ -238,11 +249,12 @@ def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> lis
     return sorted({float(runs[good[-1]]), float(runs[int(np.argmax(power))])})
 
 
-def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsConfig) -> list:
+def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsConfig,
+                     presence: bool = False) -> list:
     """The band thickness under-estimates the rise when corners are unsampled; try the periodogram's
     best rise too (tread levels sit at integer multiples of the rise above the floor)."""
     rises = np.arange(cfg.rise_min_m, cfg.rise_max_m + 1e-9, 0.0025)
-    power = _periodogram(h, weight, rises, bin_m=0.005)
+    power = _periodogram(h, weight, rises, bin_m=0.005, presence=presence)
     # sub-multiples of the true rise score as well: prefer the largest rise close to the best power
     good = np.nonzero(power >= 0.85 * power.max())[0]
     r_period = float(rises[good[-1]]) if len(good) else r0

@@ -278,3 +278,17 @@ def test_descending_lattice_carried_on_wins_a_tie_in_steps():
     stair = _best(detect(frame.points, Config(seed=9116)))
     assert stair.steps == frame.truth.steps_visible
     assert abs(stair.width_m - frame.truth.width_m) < 0.1, (stair.width_m, frame.truth.width_m)
+
+
+# pool scenes 2076, 5086 and 8106 (tilting laser, descending): seen from the landing, the floor below
+# the flight holds most of the box's returns and lends its weight to every period of the height
+# periodogram, which picked 0.25 m (the top of the range) for the rise; the heights at which levels
+# lie, however many returns each holds, show the rise
+@pytest.mark.parametrize("seed", [2076, 5086, 8106])
+def test_descending_rise_found_past_the_floor_below(seed):
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    for key in ("rise_m", "run_m", "slope_deg"):
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
