@@ -384,9 +384,40 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         if used[members].mean() > 0.3:
             continue  # the same flight found from another seed
         used |= _footprint(g_pts[:, :2], frame, 0.4, 0.2)  # so that no second flight is found in it
-        flights.append((stair, frame))
+        apart = [(i, _steps_apart(kept, kept_frame, stair, frame)) for i, (kept, kept_frame) in enumerate(flights)]
+        twin = next(((i, k) for i, k in apart if k is not None), None)
+        if twin is None:
+            flights.append((stair, frame))
+        elif (twin[1] < 0) == (stair.direction == "up"):
+            # one flight seen in two pieces (a step between them out of view): the robot meets the
+            # piece at its own end first, the bottom of a flight it climbs, the top of one it goes down
+            flights[twin[0]] = (stair, frame)
     timer.lap("flights")
     return flights
+
+
+def _first_nosing_xy(frame: FlightFrame) -> np.ndarray:
+    return frame.s_first * frame.d + 0.5 * (frame.lat_lo + frame.lat_hi) * frame.lat_dir
+
+
+def _steps_apart(a_stair: Staircase, a: FlightFrame, b_stair: Staircase, b: FlightFrame,
+                 max_gap_m: float = 0.5) -> Optional[int]:
+    """How many steps above flight a's first nosing flight b's lies, when b lies on a's lattice:
+    the same direction, climb, rise and run, a whole number of steps off, beside or in line; else None."""
+    if a_stair.direction != b_stair.direction or float(a.d @ b.d) < np.cos(np.radians(5.0)):
+        return None
+    rise, run = a_stair.rise_m, a_stair.run_m
+    if abs(b_stair.rise_m - rise) > 0.15 * rise or abs(b_stair.run_m - run) > 0.15 * run:
+        return None
+    offset = _first_nosing_xy(b) - _first_nosing_xy(a)
+    dh = (b.floor_h + b.h_first) - (a.floor_h + a.h_first)
+    k = int(round(dh / rise))
+    if k == 0 or abs(dh - k * rise) > 0.25 * rise or abs(float(offset @ a.d) - k * run) > 0.3 * run:
+        return None
+    b_mid, b_half = float(offset @ a.lat_dir) + 0.5 * (a.lat_lo + a.lat_hi), 0.5 * (b.lat_hi - b.lat_lo)
+    if max(b_mid - b_half - a.lat_hi, a.lat_lo - b_mid - b_half) > max_gap_m:
+        return None
+    return k
 
 
 def _search_direction(d: np.ndarray, score, span_deg: float) -> np.ndarray:

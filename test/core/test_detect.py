@@ -292,3 +292,22 @@ def test_descending_rise_found_past_the_floor_below(seed):
     assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     for key in ("rise_m", "run_m", "slope_deg"):
         assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+
+
+def _midpoint(left, right) -> np.ndarray:
+    return 0.5 * (np.asarray(left) + np.asarray(right))
+
+
+# HDL-32E 9111 (descending, 12 steps): the sixth tread lies out of view, so the flight shows as two
+# pieces on one lattice, five steps each; both were reported, the far one first. The robot meets the
+# top piece first: one staircase, from the top
+def test_flight_seen_in_two_pieces_is_one_staircase():
+    frame = simulate(random_scene("descending", 9111, "hdl32e"), "hdl32e", 9111)
+    result = detect(frame.points, Config(seed=9111))
+    truth = frame.truth
+    assert len(result.staircases) == 1, [(s.direction, s.steps) for s in result.staircases]
+    stair = result.staircases[0]
+    assert stair.steps == truth.steps_visible
+    offset = _midpoint(stair.first_nosing_left, stair.first_nosing_right) - _midpoint(
+        truth.first_nosing_left, truth.first_nosing_right)
+    assert np.linalg.norm(offset) < 0.1, offset
