@@ -280,6 +280,7 @@ MIN_BAND_DEPTH = 0.15
 # RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
 # noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
 MAX_LEVEL_RMS_M = 0.015
+MAX_STEEPER_DEG = 4.0  # the steps' returns climb at most this much steeper than their lattice
 # share of a flight's tread cells (4 cm, clear of its risers and sides) holding returns both above
 # and below the tread: none on the ascending flights found in 720 bench scenes, 4 to 67 % for
 # "treads" cut from a box's oblique vertical side
@@ -872,6 +873,12 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     if on_steps.sum() >= 10 and cloud_slope < cfg.slope_min_deg - 2.0:
         # the returns themselves climb too gently: a ramp's ring arcs fitted as steps
         return _reject("returns climb at %.1f deg, under slope_min_deg", cloud_slope)
+    lattice_slope = float(np.degrees(np.arctan2(r, t)))
+    if on_steps.sum() >= 10 and cloud_slope > lattice_slope + MAX_STEEPER_DEG:
+        # the steps' returns lie in the band between the nosing line and the inner corners, which
+        # climbs at the lattice's slope: returns climbing clearly steeper were fitted at too small a
+        # rise (a box, a wall)
+        return _reject("returns climb at %.1f deg, steeper than the steps' %.1f deg", cloud_slope, lattice_slope)
     if direction == "up" and on_steps.sum() >= 10 and band_depth < MIN_BAND_DEPTH:
         # steps fill the band between the nosing line and the inner corners, one rise deep;
         # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line

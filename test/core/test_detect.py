@@ -311,3 +311,15 @@ def test_flight_seen_in_two_pieces_is_one_staircase():
     offset = _midpoint(stair.first_nosing_left, stair.first_nosing_right) - _midpoint(
         truth.first_nosing_left, truth.first_nosing_right)
     assert np.linalg.norm(offset) < 0.1, offset
+
+
+# the benchmark's URG 9025 (ascending, boxes beside the flight) and 5116 (descending, the flight out
+# of sight): lattices fitted to a box's returns (0.08 m rises; the returns climb at 21 deg, the
+# lattice at 16) and to a wall's (33 against 19 deg). A flight's returns climb with its lattice
+@pytest.mark.parametrize("kind,seed,flights", [("ascending", 9025, 1), ("descending", 5116, 0)])
+def test_returns_climbing_steeper_than_the_lattice_are_no_flight(kind, seed, flights):
+    frame = simulate(random_scene(kind, seed, "urg04lx"), "urg04lx", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert len(result.staircases) == flights, [(s.direction, s.steps, s.rise_m) for s in result.staircases]
+    if flights:
+        assert result.staircases[0].steps == frame.truth.steps_visible
