@@ -868,12 +868,12 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         return _reject("tread heights off the rise lattice: a ramp")
     band_depth = float(np.std(h[on_steps] - s[on_steps] * (r / t)) / r) if on_steps.any() else 0.0
     cloud_slope = float(np.degrees(np.arctan(np.polyfit(s[on_steps], h[on_steps], 1)[0]))) if on_steps.sum() > 3 else 0.0
+    lattice_slope = float(np.degrees(np.arctan2(r, t)))
     log.debug("band depth %.3f rise, level rms %.4f m, cloud slope %.1f vs lattice %.1f deg", band_depth, level_rms,
-              cloud_slope, np.degrees(np.arctan2(r, t)))
+              cloud_slope, lattice_slope)
     if on_steps.sum() >= 10 and cloud_slope < cfg.slope_min_deg - 2.0:
         # the returns themselves climb too gently: a ramp's ring arcs fitted as steps
         return _reject("returns climb at %.1f deg, under slope_min_deg", cloud_slope)
-    lattice_slope = float(np.degrees(np.arctan2(r, t)))
     if on_steps.sum() >= 10 and cloud_slope > lattice_slope + MAX_STEEPER_DEG:
         # the steps' returns lie in the band between the nosing line and the inner corners, which
         # climbs at the lattice's slope: returns climbing clearly steeper were fitted at too small a
