@@ -14,6 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
+from .geometry import rows_times
 
 
 @dataclass
@@ -221,7 +222,7 @@ def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bi
     keep = hist > 0
     angle = (2 * np.pi) * centres[keep][None, :] / periods[:, None]
     w = hist[keep]
-    return np.hypot(np.cos(angle) @ w, np.sin(angle) @ w) / total
+    return np.hypot(rows_times(np.cos(angle), w), rows_times(np.sin(angle), w)) / total
 
 
 def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> list:

@@ -15,6 +15,25 @@ def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np
     return points if keep.all() else points[keep]
 
 
+# OpenBLAS spreads a product over every core from 9216 multiply-adds (gemv) or 262144 (gemm) on;
+# on a loaded machine the wait for the other threads costs far more than the product. Blocks of
+# rows under those sizes stay on the calling thread, and every row's value is the same either way.
+_GEMV_ONE_THREAD = 8192
+_GEMM_ONE_THREAD = 200_000
+
+
+def rows_times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """rows @ m for (N, K) rows and a (K,) vector or (K, J) matrix m, a block of rows at a time."""
+    per_row = rows.shape[1] * (1 if m.ndim == 1 else m.shape[1])
+    block = max(1, (_GEMV_ONE_THREAD if m.ndim == 1 else _GEMM_ONE_THREAD) // per_row)
+    if len(rows) <= block:
+        return rows @ m
+    out = np.empty((len(rows),) + m.shape[1:])
+    for start in range(0, len(rows), block):
+        np.matmul(rows[start:start + block], m, out=out[start:start + block])
+    return out
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
@@ -131,8 +150,8 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         normals = normals[rng.choice(len(normals), sample, replace=False)]
     cos_cone = np.cos(np.radians(cone_deg))
     support = np.zeros(len(_HEMISPHERE), np.int64)
-    for start in range(0, len(normals), 128):  # (128, D) blocks of dots stay in the cache
-        dots = normals[start:start + 128] @ _HEMISPHERE.T
+    for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
+        dots = normals[start:start + 64] @ _HEMISPHERE.T
         np.abs(dots, out=dots)
         support += np.count_nonzero(dots > cos_cone, axis=0)
     order = np.argsort(-support)
@@ -143,8 +162,8 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         axis = _HEMISPHERE[idx]
         if any(abs(axis @ c.axis) > np.cos(np.radians(30)) for c in chosen):
             continue
-        members = normals[np.abs(normals @ axis) > cos_cone]
-        signed = members * np.sign(members @ axis)[:, None]
+        members = normals[np.abs(rows_times(normals, axis)) > cos_cone]
+        signed = members * np.sign(rows_times(members, axis))[:, None]
         chosen.append(AxisCandidate(unit(signed.mean(axis=0)), int(support[idx])))
     return chosen
 
@@ -171,7 +190,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     # each wall is sharp along its own normal, whatever the up: judged without them
     off_walls = np.ones(len(sample), bool)
     for normal, offset in walls:
-        off_walls &= np.abs(sample @ normal + offset) > 0.05
+        off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
         sample = sample[off_walls]
     if walls:
@@ -193,8 +212,8 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     if in_cone:
         return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
-    members = np.abs(normals @ axis) > np.cos(np.radians(8.0))
-    heights = points[members] @ axis
+    members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
+    heights = rows_times(points[members], axis)
     return axis if np.median(heights) < 0 else -axis
 
 
@@ -208,7 +227,7 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, win
     walls and a stair plane's smeared band make plateaus. A count of points rather than of squared
     shares, so that thirteen thin treads weigh as much as one floor of as many points.
     """
-    return _sharpness_of(points @ up, bin_m, window)
+    return _sharpness_of(rows_times(points, up), bin_m, window)
 
 
 def _sharpness_of(z: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
@@ -230,7 +249,7 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     if base is None:
         return np.array([0.0, 0.0, 1.0])
     across = np.cross(axis, base)
-    z_base, z_across = points @ base, points @ across
+    z_base, z_across = rows_times(points, base), rows_times(points, across)
 
     def pair_score(ang):
         c, s = np.cos(ang), np.sin(ang)
@@ -280,7 +299,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             levels.append(lsq if lsq[2] > 0 else -lsq)
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
-            agree = float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10))))
+            agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
         elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere

@@ -60,7 +60,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     else:
         up = geo.estimate_up(pts, normals, rng, config.floor.max_sensor_tilt_deg)
     R = geo.rotation_to_up(up)
-    g_pts = pts @ R.T
+    g_pts = geo.rows_times(pts, R.T)
     timer.lap("up")
 
     if gravity is None:
@@ -69,13 +69,13 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # band at a level's height is no level: walls (and posts) are kept out
         off_walls = pts[~_tall_structures(g_pts)]
         for _ in range(2):
-            refined = _refine_up_on_levels(off_walls @ R.T)
+            refined = _refine_up_on_levels(geo.rows_times(off_walls, R.T))
             if refined is None:
                 break
             up = geo.unit(R.T @ refined)
             R = geo.rotation_to_up(up)
-            g_pts = pts @ R.T
-    g_nrm = normals @ R.T
+            g_pts = geo.rows_times(pts, R.T)
+    g_nrm = geo.rows_times(normals, R.T)
     floor = _find_floor(g_pts, g_nrm, config, below_m=0.15)
     if floor is None:
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
@@ -206,7 +206,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
     if normal[2] < 0:
         normal, d = -normal, -d
-    dist = g_pts @ normal + d
+    dist = geo.rows_times(g_pts, normal) + d
     on_floor = np.abs(dist) < max(fc.ransac_distance_m, 0.02)
     if on_floor.sum() < fc.min_points:
         return None
@@ -237,7 +237,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
                 continue
             directions.append(d)
             members = vertical.copy()
-            members[vertical] = (climb @ d) > np.cos(np.radians(12))
+            members[vertical] = geo.rows_times(climb, d) > np.cos(np.radians(12))
             seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45) if box[2] >= 30)
     # the layout of what rises above (or drops below) the floor: a flight is wide across its climb
     # going down, the flight lies between the robot's level and the lower floor, which may spread
@@ -340,8 +340,8 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     lat_dir = np.array([-d[1], d[0]])
     out = []
     for g in groups:
-        lat = xy[g] @ lat_dir
-        s = xy[g] @ d
+        lat = geo.rows_times(xy[g], lat_dir)
+        s = geo.rows_times(xy[g], d)
         out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max())), len(g)))
     return out
 
@@ -414,7 +414,7 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
         return d
 
     def sharpness(cand):
-        sv = q @ cand
+        sv = geo.rows_times(q, cand)
         hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
         return float(np.sum(hist.astype(float) ** 2))
 
@@ -454,8 +454,8 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
 
 def _footprint(xy: np.ndarray, frame: FlightFrame, s_margin_m: float, lat_margin_m: float) -> np.ndarray:
     """Which of the (N, 2) ground points lie over the flight, its box grown by the margins."""
-    s = xy @ frame.d
-    lat = xy @ frame.lat_dir
+    s = geo.rows_times(xy, frame.d)
+    lat = geo.rows_times(xy, frame.lat_dir)
     s_lo, s_hi = sorted((frame.s_first, frame.s_last))
     return ((s > s_lo - s_margin_m) & (s < s_hi + s_margin_m)
             & (lat > frame.lat_lo - lat_margin_m) & (lat < frame.lat_hi + lat_margin_m))
@@ -512,7 +512,7 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, 
     # seed nothing: its lattice is carried on in a box along the fitted direction that reaches
     # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
     frame = stair[3]
-    s_steps = g_pts[stair[2], :2] @ frame.d
+    s_steps = geo.rows_times(g_pts[stair[2], :2], frame.d)
     longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
@@ -526,15 +526,15 @@ def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s
     lat_dir = np.array([-d[1], d[0]])
     idx = candidates
     p = g_pts[idx]
-    lat = p[:, :2] @ lat_dir
-    s_all = p[:, :2] @ d
+    lat = geo.rows_times(p[:, :2], lat_dir)
+    s_all = geo.rows_times(p[:, :2], d)
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    across = ~((np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    across = ~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5))
     idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
@@ -546,7 +546,7 @@ def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s
         d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
+    fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
     return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
@@ -663,8 +663,8 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     if a <= 0.0 or len(lat_steps) < 10:
         return False
     lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
-    lat = g_pts[:, :2] @ np.array([-d[1], d[0]])
-    s = g_pts[:, :2] @ d
+    lat = geo.rows_times(g_pts[:, :2], np.array([-d[1], d[0]]))
+    s = geo.rows_times(g_pts[:, :2], d)
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
@@ -678,11 +678,11 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     side; the walls the flight runs between show whole.
     """
     lat_dir = np.array([-d[1], d[0]])
-    s = g_pts[:, :2] @ d
+    s = geo.rows_times(g_pts[:, :2], d)
     z = g_pts[:, 2]
-    facing_across = (np.abs(g_nrm[:, :2] @ lat_dir) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
+    facing_across = (np.abs(geo.rows_times(g_nrm[:, :2], lat_dir)) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
     sel = facing_across & (s >= s_span[0]) & (s <= s_span[1]) & (z >= z_span[0]) & (z <= z_span[1])
-    lat, s_sel = g_pts[sel, :2] @ lat_dir, s[sel]
+    lat, s_sel = geo.rows_times(g_pts[sel, :2], lat_dir), s[sel]
     edges = [lat_lo, lat_hi]
     for side, sign in ((0, -1.0), (1, 1.0)):
         rel = (lat - edges[side]) * sign  # > 0 outside the flight
@@ -705,10 +705,10 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
     p = g_pts[idx]
-    s = p[:, :2] @ d
+    s = geo.rows_times(p[:, :2], d)
     h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
-    lat = p[:, :2] @ lat_dir
+    lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points

@@ -12,6 +12,7 @@ import logging
 
 import numpy as np
 
+from . import geometry as geo
 from .config import RailingConfig
 from .flight import FlightFrame
 from .result import Railing, Staircase
@@ -124,8 +125,8 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
                   cfg: RailingConfig) -> None:
     """Fill stair.railings / railing_left / railing_right / railing_height_m in place."""
     d, lat_dir = frame.d, frame.lat_dir
-    s = g_pts[:, :2] @ d
-    lat = g_pts[:, :2] @ lat_dir
+    s = geo.rows_times(g_pts[:, :2], d)
+    lat = geo.rows_times(g_pts[:, :2], lat_dir)
     s_lo, s_hi = sorted((frame.s_first, frame.s_last))
     # height above the nosing line h(s) = h_first + slope * (s - s_first)
     above = g_pts[:, 2] - (frame.h_first + frame.slope * (s - frame.s_first) + frame.floor_h)
