@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times
+from .geometry import rows_times, run_percentiles
 
 
 @dataclass
@@ -118,11 +118,14 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
     # a tread j spans s in [a + j t, a + (j + 1) t]
     s_rel = (s - a) / t
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
-    dt = np.where(on_tread_span, dt, np.inf)
+    if not risers_in_view:  # every point is a tread's, an inlier when on its span and near its level
+        inlier = on_tread_span & (dt <= tol_tread)
+        return inlier, np.where(inlier, jt, NONE).astype(np.int64), np.full(len(s), NONE, np.int64)
+    dt[~on_tread_span] = np.inf
     jr = np.round(s_rel)
     dr = np.abs(s - (a + jr * t))
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
-    dr = np.where(on_riser_span & risers_in_view, dr, np.inf)
+    dr[~on_riser_span] = np.inf
     is_tread = (dt / tol_tread) <= (dr / tol_riser)
     inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
     tread_j = np.where(inlier & is_tread, jt, NONE).astype(np.int64)
@@ -258,9 +261,12 @@ def max_strip_depth_m(run_m: float) -> float:
     return 1.2 * run_m + 0.05
 
 
+STRIP_PERCENTILES = (5, 95)  # a strip's depth: what lies between these percentiles of its abscissae
+
+
 def is_strip(s: np.ndarray, run_m: float) -> bool:
     """Whether a level's abscissae span a tread strip's depth at most."""
-    lo, hi = np.percentile(s, [5, 95])
+    lo, hi = np.percentile(s, STRIP_PERCENTILES)
     return hi - lo <= max_strip_depth_m(run_m)
 
 
@@ -272,13 +278,18 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     one run long, even the floor below the flight would look like one.
     """
     j = np.round(h / r).astype(np.int64)
-    near = (np.abs(h - j * r) <= tol_m) & (weight > 0) & (j < 0)
-    out = []
-    for level in np.unique(j[near]):
-        m = near & (j == level)
-        if m.sum() >= min_points and is_strip(s[m], t):
-            out.append((int(level), float(np.percentile(s[m], 2)), float(weight[m].sum())))
-    return out
+    near = np.flatnonzero((np.abs(h - j * r) <= tol_m) & (weight > 0) & (j < 0))
+    # every level's points as one run, in the cloud's order for their weight and by abscissa for
+    # the percentiles of all levels at once
+    by_level = near[np.argsort(j[near], kind="stable")]
+    levels, starts, counts = np.unique(j[by_level], return_index=True, return_counts=True)
+    s_by_level = s[near[np.lexsort((s[near], j[near]))]]
+    big = counts >= min_points
+    levels, starts, counts = levels[big], starts[big], counts[big]
+    lo, hi, nosing = (run_percentiles(s_by_level, starts, counts, q) for q in (*STRIP_PERCENTILES, 2))
+    strip = hi - lo <= max_strip_depth_m(t)
+    return [(int(level), float(edge), float(weight[by_level[start:start + count]].sum()))
+            for level, edge, start, count in zip(levels[strip], nosing[strip], starts[strip], counts[strip])]
 
 
 def _unbroken_weight(strips: list) -> float:

@@ -34,6 +34,20 @@ def rows_times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
+    """np.percentile(values[start:start + count], q) of every run of `values` sorted within runs,
+    to the last bit (numpy's linear method: the same index, weight and interpolation), without a
+    call per run."""
+    virtual = (counts - 1) * (q / 100)
+    below = np.floor(virtual)
+    gamma = virtual - below
+    last = starts + counts - 1
+    a = values[np.minimum(starts + below.astype(np.int64), last)]
+    b = values[np.minimum(starts + below.astype(np.int64) + 1, last)]
+    diff = b - a
+    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
@@ -44,18 +58,27 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     The integer coordinates are packed into one key so that a 1-D sort does the grouping, several
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
     (reductions down the columns of an (N, 3) array are slow), and the key is sorted as int32
-    when it fits, which sorts faster.
+    when it fits, which sorts faster. A grid of few cells for its points (a map grid) is numbered
+    by a table of the occupied keys instead, without a sort.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
-    q = np.floor(np.ascontiguousarray(points.T) / cell_m).astype(np.int64)
+    q = np.empty((points.shape[1], len(points)))
+    np.divide(points.T, cell_m, out=q)
+    q = np.floor(q, out=q).astype(np.int64)
     q -= q.min(axis=1, keepdims=True)
     span = q.max(axis=1) + 1
     key = q[0]
     for axis in range(1, len(q)):
         key *= span[axis]
         key += q[axis]
-    if np.prod(span.astype(float)) < 2**31:
+    n_keys = np.prod(span.astype(float))
+    if n_keys <= _TABLE_CELLS_PER_POINT * len(key):
+        occupied = np.zeros(int(n_keys), bool)
+        occupied[key] = True
+        number = np.cumsum(occupied)
+        return number[key] - 1, int(number[-1])
+    if n_keys < 2**31:
         key = key.astype(np.int32)
     order = np.argsort(key)
     sorted_key = key[order]
@@ -65,6 +88,9 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     inverse = np.empty(len(key), np.int64)
     inverse[order] = np.cumsum(starts) - 1
     return inverse, int(inverse[order[-1]]) + 1
+
+
+_TABLE_CELLS_PER_POINT = 4  # up to this many cells per point, a table of them is faster than a sort
 
 
 def cell_centroids(points: np.ndarray, cell_m: float) -> tuple:
@@ -231,9 +257,13 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, win
 
 
 def _sharpness_of(z: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
-    hist = np.bincount(((z - z.min()) / bin_m).astype(np.int64)).astype(float)
-    # "valid" over a padded histogram: "same" would return the window's length for short ones
-    mean = np.convolve(np.pad(hist, window // 2), np.ones(window) / window, mode="valid")
+    counts = np.bincount(((z - z.min()) / bin_m).astype(np.int64))
+    # "valid" over a histogram padded with zeros: "same" would return the window's length for
+    # short ones (padded by hand: np.pad costs more than the rest)
+    padded = np.zeros(len(counts) + 2 * (window // 2))
+    hist = padded[window // 2:window // 2 + len(counts)]
+    hist[:] = counts
+    mean = np.convolve(padded, np.ones(window) / window, mode="valid")
     return float(np.sum(np.abs(hist - mean)) / len(z))
 
 

@@ -111,7 +111,8 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
 def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
     """Each bin plus `side` times its two neighbours; same length as hist, even for one or two bins
     (np.convolve's "same" mode returns the longer of its inputs)."""
-    padded = np.pad(hist.astype(float), 1)
+    padded = np.zeros(len(hist) + 2)
+    padded[1:-1] = hist
     return padded[1:-1] + side * (padded[:-2] + padded[2:])
 
 
