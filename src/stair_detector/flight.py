@@ -127,10 +127,12 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
     dr[~on_riser_span] = np.inf
     is_tread = (dt / tol_tread) <= (dr / tol_riser)
-    inlier = np.where(is_tread, dt <= tol_tread, dr <= tol_riser)
-    tread_j = np.where(inlier & is_tread, jt, NONE).astype(np.int64)
-    riser_j = np.where(inlier & ~is_tread, jr, NONE).astype(np.int64)
-    return inlier, tread_j, riser_j
+    on_tread = is_tread & (dt <= tol_tread)
+    on_riser = ~is_tread
+    on_riser &= dr <= tol_riser
+    tread_j = np.where(on_tread, jt, NONE).astype(np.int64)
+    riser_j = np.where(on_riser, jr, NONE).astype(np.int64)
+    return on_tread | on_riser, tread_j, riser_j
 
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,

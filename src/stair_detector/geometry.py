@@ -385,15 +385,19 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     offsets = -((a * p0[:, 0] + b * p0[:, 1]) + c * p0[:, 2])
     columns = np.ascontiguousarray(points.T)
     support = np.zeros(len(a), np.int64)
-    for i in range(0, len(a), _RANSAC_BLOCK):  # a block's (trials x points) table stays in the cache
+    # a block's (trials x points) table stays in the cache, in the same two buffers throughout
+    buffers = np.empty((2, _RANSAC_BLOCK, n))
+    for i in range(0, len(a), _RANSAC_BLOCK):
         block = slice(i, i + _RANSAC_BLOCK)
-        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block])
-        support[block] = np.count_nonzero(dist < distance_m, axis=1)
+        rows = len(a[block])
+        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block], buffers[:, :rows])
+        # counted row by row: count_nonzero along an axis casts and sums, several times slower
+        support[block] = [np.count_nonzero(row) for row in dist < distance_m]
     if len(support) == 0 or support.max() == 0:
         return None
     # the most inliers; among equals the smallest RMS distance (squares summed in order, as open3d)
     tied = np.nonzero(support == support.max())[0]
-    dist = _plane_distances(columns, a[tied], b[tied], c[tied], offsets[tied])
+    dist = _plane_distances(columns, a[tied], b[tied], c[tied], offsets[tied], np.empty((2, len(tied), n)))
     inside = dist < distance_m
     rms = np.sqrt(np.cumsum(np.where(inside, dist * dist, 0.0), axis=1)[:, -1] / support[tied])
     inliers = np.nonzero(inside[np.argmin(rms)])[0]
@@ -404,16 +408,18 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     return model[:3] / norm, float(model[3] / norm), inliers
 
 
-_RANSAC_BLOCK = 16
+_RANSAC_BLOCK = 8
 
 
-def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                     buffers: np.ndarray) -> np.ndarray:
     """|a x + b y + c z + d| of every plane (rows) to every point (columns of the (3, N) `columns`),
     the terms added in open3d's order, (a x + c z) + (b y + d), so that the inliers at the
-    threshold are open3d's too."""
+    threshold are open3d's too; written into the first of the two (planes, N) `buffers`."""
     x, y, z = columns
-    dist = a[:, None] * x
-    term = c[:, None] * z
+    dist, term = buffers
+    np.multiply(a[:, None], x, out=dist)
+    np.multiply(c[:, None], z, out=term)
     dist += term
     np.multiply(b[:, None], y, out=term)
     term += d[:, None]

@@ -371,11 +371,13 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     used = np.zeros(len(g_pts), bool)
     fits = []
     confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
+    candidate_pts = g_pts[candidates]  # gathered once for every seed's box
     for d, lat_box, s_box in seeds:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
         if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
             continue
-        stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config)
+        stair = _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R,
+                          config)
         if stair is not None:
             fits.append(stair)
             if stair[1].confidence >= 0.7:
@@ -417,7 +419,7 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
     def sharpness(cand):
         sv = geo.rows_times(q, cand)
         hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
-        return float(np.sum(hist.astype(float) ** 2))
+        return float(hist @ hist)  # whole counts: the float sum of their squares was exact too
 
     return _search_direction(d, sharpness, span_deg)
 
@@ -504,8 +506,8 @@ def _tall_structures(p: np.ndarray) -> np.ndarray:
     return (hi - lo)[inverse] > TALL_EXTENT_M
 
 
-def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
-    stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box,
+def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
+    stair, fit = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box,
                           (s_box[0] - 1.5, s_box[1] + 3.0), R, config)
     if stair is None or stair[1].direction != "down" or len(stair[2]) == 0:
         return stair
@@ -514,19 +516,20 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, 
     # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
     frame = stair[3]
     s_steps = geo.rows_times(g_pts[stair[2], :2], frame.d)
-    longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
+    longer, _ = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, frame.d,
+                         (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
     return longer if longer is not None and longer[1].steps > stair[1].steps else stair
 
 
-def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_range, R, config, lattice=None):
-    """(_measure's result or None, the profile fit or None) of the candidates in a box along d; with
-    `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
+def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_range, R, config,
+             lattice=None):
+    """(_measure's result or None, the profile fit or None) of the candidates (at candidate_pts) in a box
+    along d; with `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
-    idx = candidates
-    p = g_pts[idx]
+    idx, p = candidates, candidate_pts
     lat = geo.rows_times(p[:, :2], lat_dir)
     s_all = geo.rows_times(p[:, :2], d)
     margin = 0.3
