@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Optional
 
@@ -427,12 +428,25 @@ def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nd
     return np.abs(dist, out=dist)
 
 
+_STREAMS = threading.local()
+
+
+def _legacy_stream(seed: int) -> np.random.RandomState:
+    """np.random.RandomState(seed), re-seeded rather than made anew: a new one first seeds itself
+    from the OS entropy pool, which costs ten times the draws. One per thread."""
+    stream = getattr(_STREAMS, "stream", None)
+    if stream is None:
+        stream = _STREAMS.stream = np.random.RandomState()
+    stream.seed(seed)
+    return stream
+
+
 def _open3d_triples(n: int, iterations: int, seed: int) -> np.ndarray:
     """(iterations, 3) indices: the samples of open3d's segment_plane, three distinct points a trial
     drawn by std::uniform_int_distribution(0, n - 1) (libstdc++: multiply-shift with rejection) on
     std::mt19937(seed), which is numpy's legacy RandomState stream; a draw already in its trial is
     dropped and the next one taken."""
-    stream = np.random.RandomState(seed)
+    stream = _legacy_stream(seed)
     reject_below = (2**32 - n) % n
     drawn = np.empty(0, np.int64)
     while True:
