@@ -247,7 +247,11 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
 SHARPER = 1.5  # how much sharper than the largest level plane an alternative up must be
 
 
-def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
+_BAND_BIN_M, _BAND_WINDOW = 0.01, 7  # the height histogram's bins and its running mean's window
+
+
+def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = _BAND_BIN_M,
+                    window: int = _BAND_WINDOW) -> float:
     """Share of the points in height bands thinner than a few centimetres along `up`.
 
     The height histogram's departure from its own running mean: level surfaces make narrow peaks,
@@ -257,15 +261,19 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, win
     return _sharpness_of(rows_times(points, up), bin_m, window)
 
 
-def _sharpness_of(z: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
-    counts = np.bincount(((z - z.min()) / bin_m).astype(np.int64))
+def _sharpness_of(z: np.ndarray, bin_m: float = _BAND_BIN_M, window: int = _BAND_WINDOW) -> float:
+    return _sharpness_of_bins(((z - z.min()) / bin_m).astype(np.int64), window)
+
+
+def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
+    counts = np.bincount(bins)
     # "valid" over a histogram padded with zeros: "same" would return the window's length for
     # short ones (padded by hand: np.pad costs more than the rest)
     padded = np.zeros(len(counts) + 2 * (window // 2))
     hist = padded[window // 2:window // 2 + len(counts)]
     hist[:] = counts
     mean = np.convolve(padded, np.ones(window) / window, mode="valid")
-    return float(np.sum(np.abs(hist - mean)) / len(z))
+    return float(np.sum(np.abs(hist - mean)) / len(bins))
 
 
 def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarray:
@@ -282,21 +290,33 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     across = np.cross(axis, base)
     z_base, z_across = rows_times(points, base), rows_times(points, across)
 
-    def pair_score(ang):
-        c, s = np.cos(ang), np.sin(ang)
-        return _sharpness_of(c * z_base + s * z_across) + _sharpness_of(c * z_across - s * z_base)
+    def pair_scores(degs):
+        # the heights under a few angles at a time, as one table each way
+        scores = []
+        for start in range(0, len(degs), _ANGLES_PER_TABLE):
+            # cos and sin of one angle at a time, as scalars: the values the search always took
+            ang = [np.radians(deg) for deg in degs[start:start + _ANGLES_PER_TABLE]]
+            c, s = (np.array([[f(a)] for a in ang]) for f in (np.cos, np.sin))
+            pair = (c * z_base + s * z_across, c * z_across - s * z_base)
+            bins = [((z - z.min(axis=1, keepdims=True)) / _BAND_BIN_M).astype(np.int64) for z in pair]
+            scores.extend(_sharpness_of_bins(first, _BAND_WINDOW) + _sharpness_of_bins(second, _BAND_WINDOW)
+                          for first, second in zip(*bins))
+        return scores
 
     best_deg, best = 0.0, -np.inf
     for step_deg, centre, span in ((2.0, 45.0, 45.0), (0.2, None, 2.0)):
         centre = best_deg if centre is None else centre
-        for deg in np.arange(centre - span, centre + span + 1e-9, step_deg):
-            score = pair_score(np.radians(deg))
+        degs = np.arange(centre - span, centre + span + 1e-9, step_deg)
+        for deg, score in zip(degs, pair_scores(degs)):
             if score > best:
                 best_deg, best = float(deg), score
     ang = np.radians(best_deg)
     first = np.cos(ang) * base + np.sin(ang) * across
     second = np.cos(ang) * across - np.sin(ang) * base
     return max((first, -first, second, -second), key=lambda v: v[2])
+
+
+_ANGLES_PER_TABLE = 8  # (8, 10,000) tables of heights stay in the cache
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
