@@ -180,7 +180,7 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
         dots = normals[start:start + 64] @ _HEMISPHERE.T
         np.abs(dots, out=dots)
-        support += np.count_nonzero(dots > cos_cone, axis=0)
+        support += (dots > cos_cone).sum(axis=0)  # count_nonzero along an axis casts first: slower
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
