@@ -53,6 +53,9 @@ def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
 
+_TABLE_CELLS_PER_POINT = 4  # up to this many cells per point, a table of them is faster than a sort
+
+
 def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     """(cell index of every point, number of cells): cells of a regular grid, numbered densely.
 
@@ -89,9 +92,6 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     inverse = np.empty(len(key), np.int64)
     inverse[order] = np.cumsum(starts) - 1
     return inverse, int(inverse[order[-1]]) + 1
-
-
-_TABLE_CELLS_PER_POINT = 4  # up to this many cells per point, a table of them is faster than a sort
 
 
 def cell_centroids(points: np.ndarray, cell_m: float) -> tuple:

@@ -451,7 +451,8 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
     """Share of the bounding box's cells that hold points: a ceiling fills its box, the band of
     walls at one height (a lidar ring around a room) only rims it."""
     _, n = geo.cell_ids(xy, cell_m)
-    box = np.prod(np.floor(np.ptp(xy, axis=0) / cell_m) + 1)
+    extent = np.array([np.ptp(xy[:, 0]), np.ptp(xy[:, 1])])  # column by column: down an (N, 2) array is slow
+    box = np.prod(np.floor(extent / cell_m) + 1)
     return n / max(box, 1.0)
 
 
