@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Optional
 
@@ -15,8 +16,44 @@ def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np
     return points if keep.all() else points[keep]
 
 
+# OpenBLAS spreads a product over every core from 9216 multiply-adds (gemv) or 262144 (gemm) on;
+# on a loaded machine the wait for the other threads costs far more than the product. Blocks of
+# rows under those sizes stay on the calling thread, and every row's value is the same either way.
+_GEMV_ONE_THREAD = 8192
+_GEMM_ONE_THREAD = 200_000
+
+
+def rows_times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """rows @ m for (N, K) rows and a (K,) vector or (K, J) matrix m, a block of rows at a time."""
+    per_row = rows.shape[1] * (1 if m.ndim == 1 else m.shape[1])
+    block = max(1, (_GEMV_ONE_THREAD if m.ndim == 1 else _GEMM_ONE_THREAD) // per_row)
+    if len(rows) <= block:
+        return rows @ m
+    out = np.empty((len(rows),) + m.shape[1:])
+    for start in range(0, len(rows), block):
+        np.matmul(rows[start:start + block], m, out=out[start:start + block])
+    return out
+
+
+def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
+    """np.percentile(values[start:start + count], q) of every run of `values` sorted within runs,
+    to the last bit (numpy's linear method: the same index, weight and interpolation), without a
+    call per run."""
+    virtual = (counts - 1) * (q / 100)
+    below = np.floor(virtual)
+    gamma = virtual - below
+    last = starts + counts - 1
+    a = values[np.minimum(starts + below.astype(np.int64), last)]
+    b = values[np.minimum(starts + below.astype(np.int64) + 1, last)]
+    diff = b - a
+    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+
+
+_TABLE_CELLS_PER_POINT = 4  # up to this many cells per point, a table of them is faster than a sort
 
 
 def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
@@ -25,18 +62,27 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     The integer coordinates are packed into one key so that a 1-D sort does the grouping, several
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
     (reductions down the columns of an (N, 3) array are slow), and the key is sorted as int32
-    when it fits, which sorts faster.
+    when it fits, which sorts faster. A grid of few cells for its points (a map grid) is numbered
+    by a table of the occupied keys instead, without a sort.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
-    q = np.floor(np.ascontiguousarray(points.T) / cell_m).astype(np.int64)
+    q = np.empty((points.shape[1], len(points)))
+    np.divide(points.T, cell_m, out=q)
+    q = np.floor(q, out=q).astype(np.int64)
     q -= q.min(axis=1, keepdims=True)
     span = q.max(axis=1) + 1
     key = q[0]
     for axis in range(1, len(q)):
         key *= span[axis]
         key += q[axis]
-    if np.prod(span.astype(float)) < 2**31:
+    n_keys = np.prod(span.astype(float))
+    if n_keys <= _TABLE_CELLS_PER_POINT * len(key):
+        occupied = np.zeros(int(n_keys), bool)
+        occupied[key] = True
+        number = np.cumsum(occupied)
+        return number[key] - 1, int(number[-1])
+    if n_keys < 2**31:
         key = key.astype(np.int32)
     order = np.argsort(key)
     sorted_key = key[order]
@@ -131,10 +177,10 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         normals = normals[rng.choice(len(normals), sample, replace=False)]
     cos_cone = np.cos(np.radians(cone_deg))
     support = np.zeros(len(_HEMISPHERE), np.int64)
-    for start in range(0, len(normals), 128):  # (128, D) blocks of dots stay in the cache
-        dots = normals[start:start + 128] @ _HEMISPHERE.T
+    for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
+        dots = normals[start:start + 64] @ _HEMISPHERE.T
         np.abs(dots, out=dots)
-        support += np.count_nonzero(dots > cos_cone, axis=0)
+        support += (dots > cos_cone).sum(axis=0)  # count_nonzero along an axis casts first: slower
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
@@ -143,8 +189,8 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         axis = _HEMISPHERE[idx]
         if any(abs(axis @ c.axis) > np.cos(np.radians(30)) for c in chosen):
             continue
-        members = normals[np.abs(normals @ axis) > cos_cone]
-        signed = members * np.sign(members @ axis)[:, None]
+        members = normals[np.abs(rows_times(normals, axis)) > cos_cone]
+        signed = members * np.sign(rows_times(members, axis))[:, None]
         chosen.append(AxisCandidate(unit(signed.mean(axis=0)), int(support[idx])))
     return chosen
 
@@ -171,7 +217,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     # each wall is sharp along its own normal, whatever the up: judged without them
     off_walls = np.ones(len(sample), bool)
     for normal, offset in walls:
-        off_walls &= np.abs(sample @ normal + offset) > 0.05
+        off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
         sample = sample[off_walls]
     if walls:
@@ -193,29 +239,41 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     if in_cone:
         return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
-    members = np.abs(normals @ axis) > np.cos(np.radians(8.0))
-    heights = points[members] @ axis
+    members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
+    heights = rows_times(points[members], axis)
     return axis if np.median(heights) < 0 else -axis
 
 
 SHARPER = 1.5  # how much sharper than the largest level plane an alternative up must be
 
 
-def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
+_BAND_BIN_M, _BAND_WINDOW = 0.01, 7  # the height histogram's bins and its running mean's window
+
+
+def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = _BAND_BIN_M,
+                    window: int = _BAND_WINDOW) -> float:
     """Share of the points in height bands thinner than a few centimetres along `up`.
 
     The height histogram's departure from its own running mean: level surfaces make narrow peaks,
     walls and a stair plane's smeared band make plateaus. A count of points rather than of squared
     shares, so that thirteen thin treads weigh as much as one floor of as many points.
     """
-    return _sharpness_of(points @ up, bin_m, window)
+    return _sharpness_of(rows_times(points, up), bin_m, window)
 
 
-def _sharpness_of(z: np.ndarray, bin_m: float = 0.01, window: int = 7) -> float:
-    hist = np.bincount(((z - z.min()) / bin_m).astype(np.int64)).astype(float)
-    # "valid" over a padded histogram: "same" would return the window's length for short ones
-    mean = np.convolve(np.pad(hist, window // 2), np.ones(window) / window, mode="valid")
-    return float(np.sum(np.abs(hist - mean)) / len(z))
+def _sharpness_of(z: np.ndarray, bin_m: float = _BAND_BIN_M, window: int = _BAND_WINDOW) -> float:
+    return _sharpness_of_bins(((z - z.min()) / bin_m).astype(np.int64), window)
+
+
+def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
+    counts = np.bincount(bins)
+    # "valid" over a histogram padded with zeros: "same" would return the window's length for
+    # short ones (padded by hand: np.pad costs more than the rest)
+    padded = np.zeros(len(counts) + 2 * (window // 2))
+    hist = padded[window // 2:window // 2 + len(counts)]
+    hist[:] = counts
+    mean = np.convolve(padded, np.ones(window) / window, mode="valid")
+    return float(np.sum(np.abs(hist - mean)) / len(bins))
 
 
 def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarray:
@@ -230,23 +288,35 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     if base is None:
         return np.array([0.0, 0.0, 1.0])
     across = np.cross(axis, base)
-    z_base, z_across = points @ base, points @ across
+    z_base, z_across = rows_times(points, base), rows_times(points, across)
 
-    def pair_score(ang):
-        c, s = np.cos(ang), np.sin(ang)
-        return _sharpness_of(c * z_base + s * z_across) + _sharpness_of(c * z_across - s * z_base)
+    def pair_scores(degs):
+        # the heights under a few angles at a time, as one table each way
+        scores = []
+        for start in range(0, len(degs), _ANGLES_PER_TABLE):
+            # cos and sin of one angle at a time, as scalars: the values the search always took
+            ang = [np.radians(deg) for deg in degs[start:start + _ANGLES_PER_TABLE]]
+            c, s = (np.array([[f(a)] for a in ang]) for f in (np.cos, np.sin))
+            pair = (c * z_base + s * z_across, c * z_across - s * z_base)
+            bins = [((z - z.min(axis=1, keepdims=True)) / _BAND_BIN_M).astype(np.int64) for z in pair]
+            scores.extend(_sharpness_of_bins(first, _BAND_WINDOW) + _sharpness_of_bins(second, _BAND_WINDOW)
+                          for first, second in zip(*bins))
+        return scores
 
     best_deg, best = 0.0, -np.inf
     for step_deg, centre, span in ((2.0, 45.0, 45.0), (0.2, None, 2.0)):
         centre = best_deg if centre is None else centre
-        for deg in np.arange(centre - span, centre + span + 1e-9, step_deg):
-            score = pair_score(np.radians(deg))
+        degs = np.arange(centre - span, centre + span + 1e-9, step_deg)
+        for deg, score in zip(degs, pair_scores(degs)):
             if score > best:
                 best_deg, best = float(deg), score
     ang = np.radians(best_deg)
     first = np.cos(ang) * base + np.sin(ang) * across
     second = np.cos(ang) * across - np.sin(ang) * base
     return max((first, -first, second, -second), key=lambda v: v[2])
+
+
+_ANGLES_PER_TABLE = 8  # (8, 10,000) tables of heights stay in the cache
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
@@ -280,7 +350,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             levels.append(lsq if lsq[2] > 0 else -lsq)
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
-            agree = float(np.mean(np.abs(rest_n[inliers] @ normal) > np.cos(np.radians(10))))
+            agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
         elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
@@ -336,15 +406,19 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     offsets = -((a * p0[:, 0] + b * p0[:, 1]) + c * p0[:, 2])
     columns = np.ascontiguousarray(points.T)
     support = np.zeros(len(a), np.int64)
-    for i in range(0, len(a), _RANSAC_BLOCK):  # a block's (trials x points) table stays in the cache
+    # a block's (trials x points) table stays in the cache, in the same two buffers throughout
+    buffers = np.empty((2, _RANSAC_BLOCK, n))
+    for i in range(0, len(a), _RANSAC_BLOCK):
         block = slice(i, i + _RANSAC_BLOCK)
-        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block])
-        support[block] = np.count_nonzero(dist < distance_m, axis=1)
+        rows = len(a[block])
+        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block], buffers[:, :rows])
+        # counted row by row: count_nonzero along an axis casts and sums, several times slower
+        support[block] = [np.count_nonzero(row) for row in dist < distance_m]
     if len(support) == 0 or support.max() == 0:
         return None
     # the most inliers; among equals the smallest RMS distance (squares summed in order, as open3d)
     tied = np.nonzero(support == support.max())[0]
-    dist = _plane_distances(columns, a[tied], b[tied], c[tied], offsets[tied])
+    dist = _plane_distances(columns, a[tied], b[tied], c[tied], offsets[tied], np.empty((2, len(tied), n)))
     inside = dist < distance_m
     rms = np.sqrt(np.cumsum(np.where(inside, dist * dist, 0.0), axis=1)[:, -1] / support[tied])
     inliers = np.nonzero(inside[np.argmin(rms)])[0]
@@ -355,16 +429,18 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     return model[:3] / norm, float(model[3] / norm), inliers
 
 
-_RANSAC_BLOCK = 16
+_RANSAC_BLOCK = 8
 
 
-def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                     buffers: np.ndarray) -> np.ndarray:
     """|a x + b y + c z + d| of every plane (rows) to every point (columns of the (3, N) `columns`),
     the terms added in open3d's order, (a x + c z) + (b y + d), so that the inliers at the
-    threshold are open3d's too."""
+    threshold are open3d's too; written into the first of the two (planes, N) `buffers`."""
     x, y, z = columns
-    dist = a[:, None] * x
-    term = c[:, None] * z
+    dist, term = buffers
+    np.multiply(a[:, None], x, out=dist)
+    np.multiply(c[:, None], z, out=term)
     dist += term
     np.multiply(b[:, None], y, out=term)
     term += d[:, None]
@@ -372,12 +448,25 @@ def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nd
     return np.abs(dist, out=dist)
 
 
+_STREAMS = threading.local()
+
+
+def _legacy_stream(seed: int) -> np.random.RandomState:
+    """np.random.RandomState(seed), re-seeded rather than made anew: a new one first seeds itself
+    from the OS entropy pool, which costs ten times the draws. One per thread."""
+    stream = getattr(_STREAMS, "stream", None)
+    if stream is None:
+        stream = _STREAMS.stream = np.random.RandomState()
+    stream.seed(seed)
+    return stream
+
+
 def _open3d_triples(n: int, iterations: int, seed: int) -> np.ndarray:
     """(iterations, 3) indices: the samples of open3d's segment_plane, three distinct points a trial
     drawn by std::uniform_int_distribution(0, n - 1) (libstdc++: multiply-shift with rejection) on
     std::mt19937(seed), which is numpy's legacy RandomState stream; a draw already in its trial is
     dropped and the next one taken."""
-    stream = np.random.RandomState(seed)
+    stream = _legacy_stream(seed)
     reject_below = (2**32 - n) % n
     drawn = np.empty(0, np.int64)
     while True:

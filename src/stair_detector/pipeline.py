@@ -60,7 +60,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     else:
         up = geo.estimate_up(pts, normals, rng, config.floor.max_sensor_tilt_deg)
     R = geo.rotation_to_up(up)
-    g_pts = pts @ R.T
+    g_pts = geo.rows_times(pts, R.T)
     timer.lap("up")
 
     if gravity is None:
@@ -69,13 +69,13 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # band at a level's height is no level: walls (and posts) are kept out
         off_walls = pts[~_tall_structures(g_pts)]
         for _ in range(2):
-            refined = _refine_up_on_levels(off_walls @ R.T)
+            refined = _refine_up_on_levels(geo.rows_times(off_walls, R.T))
             if refined is None:
                 break
             up = geo.unit(R.T @ refined)
             R = geo.rotation_to_up(up)
-            g_pts = pts @ R.T
-    g_nrm = normals @ R.T
+            g_pts = geo.rows_times(pts, R.T)
+    g_nrm = geo.rows_times(normals, R.T)
     floor = _find_floor(g_pts, g_nrm, config, below_m=0.15)
     if floor is None:
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
@@ -111,7 +111,8 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
 def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
     """Each bin plus `side` times its two neighbours; same length as hist, even for one or two bins
     (np.convolve's "same" mode returns the longer of its inputs)."""
-    padded = np.pad(hist.astype(float), 1)
+    padded = np.zeros(len(hist) + 2)
+    padded[1:-1] = hist
     return padded[1:-1] + side * (padded[:-2] + padded[2:])
 
 
@@ -206,7 +207,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
     if normal[2] < 0:
         normal, d = -normal, -d
-    dist = g_pts @ normal + d
+    dist = geo.rows_times(g_pts, normal) + d
     on_floor = np.abs(dist) < max(fc.ransac_distance_m, 0.02)
     if on_floor.sum() < fc.min_points:
         return None
@@ -237,7 +238,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
                 continue
             directions.append(d)
             members = vertical.copy()
-            members[vertical] = (climb @ d) > np.cos(np.radians(12))
+            members[vertical] = geo.rows_times(climb, d) > np.cos(np.radians(12))
             seeds.extend((d, *box) for box in _boxes(p[members, :2], d, eps_m=0.45) if box[2] >= 30)
     # the layout of what rises above (or drops below) the floor: a flight is wide across its climb
     # going down, the flight lies between the robot's level and the lower floor, which may spread
@@ -341,8 +342,8 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     lat_dir = np.array([-d[1], d[0]])
     out = []
     for g in groups:
-        lat = xy[g] @ lat_dir
-        s = xy[g] @ d
+        lat = geo.rows_times(xy[g], lat_dir)
+        s = geo.rows_times(xy[g], d)
         out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max())), len(g)))
     return out
 
@@ -371,11 +372,13 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     used = np.zeros(len(g_pts), bool)
     fits = []
     confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
+    candidate_pts = g_pts[candidates]  # gathered once for every seed's box
     for d, lat_box, s_box in seeds:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
         if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
             continue
-        stair = _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config)
+        stair = _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R,
+                          config)
         if stair is not None:
             fits.append(stair)
             if stair[1].confidence >= 0.7:
@@ -446,9 +449,9 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
         return d
 
     def sharpness(cand):
-        sv = q @ cand
+        sv = geo.rows_times(q, cand)
         hist = np.bincount(((sv - sv.min()) / 0.01).astype(np.int64))
-        return float(np.sum(hist.astype(float) ** 2))
+        return float(hist @ hist)  # whole counts: the float sum of their squares was exact too
 
     return _search_direction(d, sharpness, span_deg)
 
@@ -480,14 +483,15 @@ def _area_coverage(xy: np.ndarray, cell_m: float = 0.25) -> float:
     """Share of the bounding box's cells that hold points: a ceiling fills its box, the band of
     walls at one height (a lidar ring around a room) only rims it."""
     _, n = geo.cell_ids(xy, cell_m)
-    box = np.prod(np.floor(np.ptp(xy, axis=0) / cell_m) + 1)
+    extent = np.array([np.ptp(xy[:, 0]), np.ptp(xy[:, 1])])  # column by column: down an (N, 2) array is slow
+    box = np.prod(np.floor(extent / cell_m) + 1)
     return n / max(box, 1.0)
 
 
 def _footprint(xy: np.ndarray, frame: FlightFrame, s_margin_m: float, lat_margin_m: float) -> np.ndarray:
     """Which of the (N, 2) ground points lie over the flight, its box grown by the margins."""
-    s = xy @ frame.d
-    lat = xy @ frame.lat_dir
+    s = geo.rows_times(xy, frame.d)
+    lat = geo.rows_times(xy, frame.lat_dir)
     s_lo, s_hi = sorted((frame.s_first, frame.s_last))
     return ((s > s_lo - s_margin_m) & (s < s_hi + s_margin_m)
             & (lat > frame.lat_lo - lat_margin_m) & (lat < frame.lat_hi + lat_margin_m))
@@ -535,8 +539,8 @@ def _tall_structures(p: np.ndarray) -> np.ndarray:
     return (hi - lo)[inverse] > TALL_EXTENT_M
 
 
-def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
-    stair, fit = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box,
+def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
+    stair, fit = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box,
                           (s_box[0] - 1.5, s_box[1] + 3.0), R, config)
     if stair is None or stair[1].direction != "down" or len(stair[2]) == 0:
         return stair
@@ -544,8 +548,9 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, 
     # seed nothing: its lattice is carried on in a box along the fitted direction that reaches
     # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
     frame = stair[3]
-    s_steps = g_pts[stair[2], :2] @ frame.d
-    longer, _ = _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, frame.d, (frame.lat_lo, frame.lat_hi),
+    s_steps = geo.rows_times(g_pts[stair[2], :2], frame.d)
+    longer, _ = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, frame.d,
+                         (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
     # with as many steps, the fit that scores higher (confidence times the returns it explains)
@@ -553,22 +558,22 @@ def _fit_seed(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, 
     return longer if better else stair
 
 
-def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s_range, R, config, lattice=None):
-    """(_measure's result or None, the profile fit or None) of the candidates in a box along d; with
-    `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
+def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_range, R, config,
+             lattice=None):
+    """(_measure's result or None, the profile fit or None) of the candidates (at candidate_pts) in a box
+    along d; with `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
-    idx = candidates
-    p = g_pts[idx]
-    lat = p[:, :2] @ lat_dir
-    s_all = p[:, :2] @ d
+    idx, p = candidates, candidate_pts
+    lat = geo.rows_times(p[:, :2], lat_dir)
+    s_all = geo.rows_times(p[:, :2], d)
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    across = ~((np.abs(n[:, :2] @ d) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    across = ~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5))
     idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
@@ -580,7 +585,7 @@ def _fit_box(g_pts, g_nrm, candidates, is_tall, overhung, floor_h, d, lat_box, s
         d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(p[:, :2] @ d, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
+    fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
     return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
@@ -697,8 +702,8 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     if a <= 0.0 or len(lat_steps) < 10:
         return False
     lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
-    lat = g_pts[:, :2] @ np.array([-d[1], d[0]])
-    s = g_pts[:, :2] @ d
+    lat = geo.rows_times(g_pts[:, :2], np.array([-d[1], d[0]]))
+    s = geo.rows_times(g_pts[:, :2], d)
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
@@ -712,11 +717,11 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     side; the walls the flight runs between show whole.
     """
     lat_dir = np.array([-d[1], d[0]])
-    s = g_pts[:, :2] @ d
+    s = geo.rows_times(g_pts[:, :2], d)
     z = g_pts[:, 2]
-    facing_across = (np.abs(g_nrm[:, :2] @ lat_dir) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
+    facing_across = (np.abs(geo.rows_times(g_nrm[:, :2], lat_dir)) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
     sel = facing_across & (s >= s_span[0]) & (s <= s_span[1]) & (z >= z_span[0]) & (z <= z_span[1])
-    lat, s_sel = g_pts[sel, :2] @ lat_dir, s[sel]
+    lat, s_sel = geo.rows_times(g_pts[sel, :2], lat_dir), s[sel]
     edges = [lat_lo, lat_hi]
     for side, sign in ((0, -1.0), (1, 1.0)):
         rel = (lat - edges[side]) * sign  # > 0 outside the flight
@@ -739,10 +744,10 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
     p = g_pts[idx]
-    s = p[:, :2] @ d
+    s = geo.rows_times(p[:, :2], d)
     h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
-    lat = p[:, :2] @ lat_dir
+    lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points
