@@ -81,6 +81,10 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
         # robot pitched on a flight may see no level lower than the tread ahead
         floor = _find_floor(g_pts, g_nrm, config, below_m=0.05)
+    if floor is None and R[2, 2] <= np.cos(np.radians(PITCHED_DEG)):
+        # a tilting laser pitched on a flight may see no level below it: the level nearest in view
+        # (a tread ahead) stands in for the floor
+        floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0)
     timer.lap("floor")
 
     floor_result = None

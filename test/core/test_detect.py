@@ -323,3 +323,15 @@ def test_returns_climbing_steeper_than_the_lattice_are_no_flight(kind, seed, fli
     assert len(result.staircases) == flights, [(s.direction, s.steps, s.rise_m) for s in result.staircases]
     if flights:
         assert result.staircases[0].steps == frame.truth.steps_visible
+
+
+# pool scenes URG 2117 and 6117: a tilting laser pitched on the flight sees no level 5 cm or more
+# below its base frame, so no floor was found and no flight searched for; the level nearest in view,
+# up to a metre above the sensor, serves as the floor
+@pytest.mark.parametrize("seed", [2117, 6117])
+def test_pitched_tilting_laser_with_no_level_below_it(seed):
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "up" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
