@@ -154,16 +154,16 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     # the nosing line h = c0 + s tan(a) meets the floor (h = 0) at the virtual nosing 0
     a = -c0 / tan_a
     rises = _rise_candidates(h, weight, r, cfg)
-    if not risers_in_view:
+    if risers_in_view:
+        starts = [(r_try / tan_a, r_try) for r_try in rises]
+    else:
         # seen from above, the floor below the flight holds most returns and lends its weight to
         # every period: the heights at which levels lie, however many returns each holds, show the rise
         by_presence = _rise_candidates(h, weight, r, cfg, presence=True)
         rises += [c for c in by_presence if all(abs(c - p) > 0.004 for p in rises)]
-    starts = [(r_try / tan_a, r_try) for r_try in rises]
-    if not risers_in_view:
         # the treads' edges set the run from the first pass; the band's slope, smeared by the
         # landing and the floor below, can only spoil the start
-        starts = [(float(np.clip(t_try, cfg.run_min_m, cfg.run_max_m)), r_try) for t_try, r_try in starts]
+        starts = [(float(np.clip(r_try / tan_a, cfg.run_min_m, cfg.run_max_m)), r_try) for r_try in rises]
     starts += [(t_try, t_try * tan_a) for t_try in _run_candidates(s, weight, cfg)]
     best = None
     for t_try, r_try in starts:

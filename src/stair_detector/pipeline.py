@@ -81,7 +81,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
         # robot pitched on a flight may see no level lower than the tread ahead
         floor = _find_floor(g_pts, g_nrm, config, below_m=0.05)
-    if floor is None and R[2, 2] <= np.cos(np.radians(PITCHED_DEG)):
+    if floor is None and _is_pitched(R):
         # a tilting laser pitched on a flight may see no level below it: the level nearest in view
         # (a tread ahead) stands in for the floor
         floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0)
@@ -699,6 +699,11 @@ def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> t
 PITCHED_DEG = 8.0
 
 
+def _is_pitched(R: np.ndarray) -> bool:
+    """Whether up (row 2 of the cloud-to-gravity rotation R) is PITCHED_DEG or more off the cloud's z axis."""
+    return bool(R[2, 2] <= np.cos(np.radians(PITCHED_DEG)))
+
+
 def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     """Whether the level a pitched robot took for the floor is a tread ahead of it, standing on a
     riser hidden under the sensor: the level shows as one tread strip beside the flight, its front
@@ -788,7 +793,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     # the longest run wins; among equals, the one beside the floor
     j_lo, j_hi = max(runs_found, key=lambda run: (run[1] - run[0], -min(abs(run[0] - 1), abs(run[1]))))
     hidden_riser = None
-    pitched = R[2, 2] <= np.cos(np.radians(PITCHED_DEG))  # up's angle to the cloud's z axis
+    pitched = _is_pitched(R)
     # (ahead of the sensor, at s = 0, below a flight that climbs from there)
     before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
     if (j_lo - 1 >= 1 or before_flight) and (tj_seen == j_lo - 1).sum() >= min_pts:
