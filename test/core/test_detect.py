@@ -89,10 +89,15 @@ def test_descending_flight_counted_to_its_far_end(seed, sensor):
 # 5071 are still 15 and 27 cm off (the ring arcs' extent)
 @pytest.mark.parametrize("seed,sensor", [(6036, "urg04lx"), (6116, "urg04lx"), (5071, "hdl32e"), (4081, "hdl32e")])
 def test_descending_lattice_from_every_tread(seed, sensor):
+    _check_descending_lattice(seed, sensor)
+
+
+def _check_descending_lattice(seed, sensor):
+    """The bench's descending scene `seed`: every visible step counted, rise, run and slope within TOL."""
     frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
     stair = _best(detect(frame.points, Config(seed=seed)))
     truth = frame.truth
-    assert stair.direction == "down" and stair.steps == truth.steps_visible
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     for key in ("rise_m", "run_m", "slope_deg"):
         assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
 
@@ -286,12 +291,7 @@ def test_descending_lattice_carried_on_wins_a_tie_in_steps():
 # lie, however many returns each holds, show the rise
 @pytest.mark.parametrize("seed", [2076, 5086, 8106])
 def test_descending_rise_found_past_the_floor_below(seed):
-    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
-    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
-    for key in ("rise_m", "run_m", "slope_deg"):
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+    _check_descending_lattice(seed, "urg04lx")
 
 
 def _midpoint(left, right) -> np.ndarray:
