@@ -208,8 +208,10 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     sensor (a sensor looks down onto the floor it stands on).
     """
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
-    plane_up, others, walls = _largest_level_plane(points, normals, cos_tilt, int(rng.integers(0, 2**31 - 1)))
+    plane_seed = int(rng.integers(0, 2**31 - 1))
     candidates = dominant_axes(normals, rng)
+    plane_up, others, walls = _largest_level_plane(points, normals, cos_tilt, plane_seed,
+                                                   [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt])
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
@@ -320,7 +322,7 @@ _ANGLES_PER_TABLE = 8  # (8, 10,000) tables of heights stay in the cache
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
-                         tries: int = 8) -> tuple:
+                         level_axes: list, tries: int = 8) -> tuple:
     """(up or None, every candidate up seen, the big walls' (normal, d)) from the largest planes: the
     floor, checked against the walls.
 
@@ -328,13 +330,16 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
     few centimetres of one inclined plane (the thesis's stair plane), which can outgrow a small
     landing; walls stand square to the true up, and two of them give it as their cross product.
+    `level_axes` are the voted normal axes within the tilt cone: the treads' up among them stands
+    in for a level that is a stair plane (`_treads_up_for`).
     """
     rest, rest_n = points, normals
     if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
         pick = np.random.default_rng(seed).choice(len(rest), 4000, replace=False)
         rest, rest_n = rest[pick], rest_n[pick]
     total = len(rest)
-    scores = []
+    sample = rest
+    scores, agreements = [], []
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
@@ -347,17 +352,22 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             break
         if abs(normal[2]) >= cos_tilt:
             lsq, _ = fit_plane_lsq(rest[inliers])
-            levels.append(lsq if lsq[2] > 0 else -lsq)
+            level = lsq if lsq[2] > 0 else -lsq
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
+            agreements.append(agree)
+            levels.append(level)
         elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
         rest, rest_n = rest[keep], rest_n[keep]
-    levels = [lv for _, lv in sorted(zip(scores, levels), key=lambda item: -item[0])]
+    order = sorted(range(len(levels)), key=lambda i: -scores[i])
+    levels = [levels[i] for i in order]
+    if levels and agreements[order[0]] < STAIR_PLANE_AGREE:
+        levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -374,6 +384,60 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             return level, levels, walls
     # no level surface square to the walls: the walls are the better witness
     return wall_up, levels + [wall_up], walls
+
+
+STAIR_PLANE_AGREE = 0.2  # a level plane whose points' normals agree with it less may be a stair plane
+
+
+def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                   level_axes: list) -> np.ndarray:
+    """The treads' up in place of a largest level that may be a stair plane, or the level itself.
+
+    A robot pitched on a flight lies parallel to its stair plane, which then passes for a level: its
+    points face their treads' up, a voted normal axis more than 10 deg from the plane under which
+    the cloud is at least as sharp (but not so much sharper that it wins anyway); refined on the
+    treads' own points, it stands in for the level.
+    A lidar's landing also has normals that disagree with it, but there the vote is biased 15 to
+    25 deg by the rings, and blurrier.
+    """
+    level_sharp = level_sharpness(sample, level)
+    facing = [axis * np.sign(axis[2]) for axis in level_axes if abs(axis @ level) < np.cos(np.radians(10))]
+    sharpness = [level_sharpness(sample, axis) for axis in facing]
+    # a vote SHARPER than the level wins over it in estimate_up as it is
+    if not facing or max(sharpness) >= SHARPER * level_sharp:
+        return level
+    facing = [axis for axis, sharp in zip(facing, sharpness) if sharp >= level_sharp]
+    if not facing:
+        return level
+    return _level_axis_on_treads(points, normals, max(facing, key=lambda axis: axis[2]))
+
+
+def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndarray,
+                          passes: int = 2) -> np.ndarray:
+    """The common normal of the surfaces facing along `axis`, each piece fitted about its own centre.
+
+    A voted normal axis is the mean of normals in a cone, biased by a degree or more (by 4 deg on
+    a pitched tilting laser's few treads); the treads' points themselves pin their common up,
+    whatever each tread's extent.
+    """
+    for _ in range(passes):
+        facing = np.abs(rows_times(normals, axis)) > np.cos(np.radians(TREAD_FACING_DEG))
+        if facing.sum() < MIN_PIECE_POINTS:
+            break
+        pts = points[facing]
+        labels = np.asarray(to_o3d(pts).cluster_dbscan(eps=PIECE_GAP_M, min_points=5, print_progress=False))
+        # each piece's points in their order in the cloud, grouped by one sort instead of a mask each
+        order = np.argsort(labels, kind="stable")
+        bounds = np.searchsorted(labels[order], np.arange(labels.max() + 2))
+        pieces = [pts[order[lo:hi]] for lo, hi in zip(bounds[:-1], bounds[1:]) if hi - lo >= MIN_PIECE_POINTS]
+        if not pieces:
+            break
+        _, _, vt = np.linalg.svd(np.concatenate([piece - piece.mean(axis=0) for piece in pieces]), full_matrices=False)
+        axis = vt[-1] * np.sign(vt[-1] @ axis)
+    return axis
+
+
+TREAD_FACING_DEG, PIECE_GAP_M, MIN_PIECE_POINTS = 15.0, 0.08, 30
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:
