@@ -356,3 +356,15 @@ def test_pitched_tilting_laser_takes_up_from_the_treads_not_the_stair_plane(seed
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
     assert abs(stair.run_m - truth.run_m) <= TOL["run_m"], stair.run_m
 
+
+# pool scenes URG 2037 and HDL-32E 2072: a robot pitched on the flight sees the treads above it
+# from below, grazed, their returns a few degrees off level; the upright risers hold the returns
+@pytest.mark.parametrize("seed,sensor", [(2037, "urg04lx"), (2072, "hdl32e")])
+def test_treads_grazed_from_below_are_steps_when_the_risers_stand_upright(seed, sensor):
+    frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
+    assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
+    assert abs(stair.width_m - truth.width_m) <= TOL["width_m"], stair.width_m
+
