@@ -196,29 +196,36 @@ def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> 
 
     When the lowest tread seen is the k-th above the floor (a robot already on the flight, a
     flight starting out of view), rises r k/(k+1) and r k/(k-1) put every seen level within the
-    tolerance too and explain as many points; only the levels' residuals tell the true rise.
+    tolerance too and explain as many points; only the levels' residuals tell the true rise, or,
+    where the levels hold few returns, how many more of the risers' returns the alias explains.
     """
     on_levels = (fit.tread_j != NONE) & (fit.tread_j > 0) & (weight > 0)
     levels = fit.tread_j[on_levels]
     if len(levels) < 3 or levels.min() < 3:
         return fit
-    # a flight above the sensor shows its risers alone, and the few riser returns near a level
-    # say nothing of its height
     level_weight = np.bincount(levels - levels.min(), weights=weight[on_levels])
-    if np.count_nonzero(level_weight >= cfg.min_step_points) < 2 or level_weight.sum() < 0.2 * weight[fit.inlier].sum():
-        return fit
+    # a flight above the sensor shows its risers alone, and the few riser returns near a level say
+    # little of its height: there an alias must explain clearly more of the risers' returns
+    few_on_levels = (np.count_nonzero(level_weight >= cfg.min_step_points) < 2
+                     or level_weight.sum() < 0.2 * weight[fit.inlier].sum())
     k = float(np.median(levels))
     best, best_rms = fit, _level_rms(fit, h, weight)
     for shift in (-1, 1):
         r_alt = fit.r * k / (k + shift)
         # the risers stay where they were seen: nosing j moves to j + shift
         alt = _refine(s, h, weight, fit.a - shift * fit.t, fit.t, r_alt, cfg, tol_tread, tol_riser, True)
-        if alt is None or alt.score < 0.95 * fit.score:
+        if alt is None:
             continue
         rms = _level_rms(alt, h, weight)
-        if rms < 0.75 * best_rms:
+        if few_on_levels:
+            if alt.score > ALIAS_SCORE_GAIN * best.score and rms <= best_rms:
+                best, best_rms = alt, rms
+        elif alt.score >= 0.95 * fit.score and rms < 0.75 * best_rms:
             best, best_rms = alt, rms
     return best
+
+
+ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few
 
 
 def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bin_m: float = 0.01,

@@ -368,3 +368,13 @@ def test_treads_grazed_from_below_are_steps_when_the_risers_stand_upright(seed, 
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
     assert abs(stair.width_m - truth.width_m) <= TOL["width_m"], stair.width_m
 
+
+# URG 4047 (seed set 4000): the flight above a pitched tilting laser shows its risers alone, and
+# 4 steps of 0.221 m put the few returns near levels within tolerance as well as 5 of 0.177 m do;
+# the true lattice explains a quarter more of the risers' returns
+def test_alias_of_a_flight_seen_by_its_risers_alone():
+    seed = 4047
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.steps == frame.truth.steps_visible, stair.steps
+    assert abs(stair.rise_m - frame.truth.rise_m) < 0.005, (stair.rise_m, frame.truth.rise_m)
