@@ -394,9 +394,9 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     """The treads' up in place of a largest level that may be a stair plane, or the level itself.
 
     A robot pitched on a flight lies parallel to its stair plane, which then passes for a level: its
-    points face their treads' up, a voted normal axis more than 10 deg from the plane under which
-    the cloud is at least as sharp (but not so much sharper that it wins anyway); refined on the
-    treads' own points, it stands in for the level.
+    points face their treads' up, a voted normal axis more than 10 deg from the plane. Refined on
+    the treads' own points, it stands in for the level when the cloud is at least as sharp under
+    the vote or under the refined axis (but not so much sharper that the vote wins anyway).
     A lidar's landing also has normals that disagree with it, but there the vote is biased 15 to
     25 deg by the rings, and blurrier.
     """
@@ -406,10 +406,13 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     # a vote SHARPER than the level wins over it in estimate_up as it is
     if not facing or max(sharpness) >= SHARPER * level_sharp:
         return level
-    facing = [axis for axis, sharp in zip(facing, sharpness) if sharp >= level_sharp]
+    # the vote itself is biased: a degree or more of it blurs the treads' levels
+    on_treads = [_level_axis_on_treads(points, normals, axis) for axis in facing]
+    facing = [(axis, up) for axis, up, sharp in zip(facing, on_treads, sharpness)
+              if max(sharp, level_sharpness(sample, up)) >= level_sharp]
     if not facing:
         return level
-    return _level_axis_on_treads(points, normals, max(facing, key=lambda axis: axis[2]))
+    return max(facing, key=lambda pair: pair[0][2])[1]
 
 
 def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndarray,

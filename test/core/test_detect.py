@@ -341,11 +341,11 @@ def test_pitched_tilting_laser_with_no_level_below_it(seed):
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
 
 
-# URG 1057 (held-out set) and 2037 (pool): a tilting laser pitched on the flight lies parallel to
-# its stair plane, whose points' normals disagree with it, and which holds more returns than any
-# level; it passed for the floor, 34 deg off up in 1057, and 2037's up came out 1.8 deg off, its
-# rise 2.5 cm. The treads' own points give up
-@pytest.mark.parametrize("seed", [1057, 2037])
+# URG 1057 (held-out set), 2037 (pool) and 7067 (seed set 7000): a tilting laser pitched on the
+# flight lies parallel to its stair plane, whose points' normals disagree with it, and which holds
+# more returns than any level; it passed for the floor, 34 and 28 deg off up in 1057 and 7067, and
+# 2037's up came out 1.8 deg off, its rise 2.5 cm. The treads' own points give up
+@pytest.mark.parametrize("seed", [1057, 2037, 7067])
 def test_pitched_tilting_laser_takes_up_from_the_treads_not_the_stair_plane(seed):
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
     result = detect(frame.points, Config(seed=seed))
