@@ -111,18 +111,27 @@ def _best_band(s, h, weight, tans, window):
 def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float,
            risers_in_view: bool = True):
     """Nearest tread or riser of the polyline for every profile point."""
+    on_tread, jt, on_riser, jr = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
     # lattice indices as integral floats, cast once at the end: the arithmetic takes no int casts
+    tread_j = np.where(on_tread, jt, NONE).astype(np.int64)
+    riser_j = np.where(on_riser, jr, NONE).astype(np.int64)
+    return on_tread | on_riser, tread_j, riser_j
+
+
+def _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view):
+    """(on a tread, level j, on a riser, riser j) of every profile point, the indices as integral
+    floats of the nearest level and riser whether or not the point is on them: the refinement's
+    loop masks them itself and takes no int casts."""
     h_rel = h / r
-    jt = np.round(h_rel)
+    jt = np.rint(h_rel)
     dt = np.abs(h - jt * r)
     # a tread j spans s in [a + j t, a + (j + 1) t]
     s_rel = (s - a) / t
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
     if not risers_in_view:  # every point is a tread's, an inlier when on its span and near its level
-        inlier = on_tread_span & (dt <= tol_tread)
-        return inlier, np.where(inlier, jt, NONE).astype(np.int64), np.full(len(s), NONE, np.int64)
+        return on_tread_span & (dt <= tol_tread), jt, np.zeros(len(s), bool), np.zeros(len(s))
     dt[~on_tread_span] = np.inf
-    jr = np.round(s_rel)
+    jr = np.rint(s_rel)
     dr = np.abs(s - (a + jr * t))
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
     dr[~on_riser_span] = np.inf
@@ -130,9 +139,7 @@ def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread
     on_tread = is_tread & (dt <= tol_tread)
     on_riser = ~is_tread
     on_riser &= dr <= tol_riser
-    tread_j = np.where(on_tread, jt, NONE).astype(np.int64)
-    riser_j = np.where(on_riser, jr, NONE).astype(np.int64)
-    return on_tread | on_riser, tread_j, riser_j
+    return on_tread, jt, on_riser, jr
 
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
@@ -319,7 +326,7 @@ def _unbroken_weight(strips: list) -> float:
 
 def tread_interior(s: np.ndarray, tread_j: np.ndarray, a: float, t: float, margin_m: float) -> np.ndarray:
     """Points of tread j lying clear of the risers at its two ends."""
-    s_rel = s - (a + tread_j.astype(float) * t)
+    s_rel = s - (a + tread_j * t)
     return (s_rel > margin_m) & (s_rel < t - margin_m)
 
 
@@ -373,19 +380,18 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
-        _, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
-        tsel = (tread_j != NONE) & (tread_j != 0)
+        on_tread, tread_j, on_riser, riser_j = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+        tsel = on_tread & (tread_j != 0)
         if risers_in_view:
             # a riser's ring arc near a tread level is no measure of that level: use tread interiors
             # (seen from above, a tread shows only its part by the nosing, and no riser above it)
             tsel &= tread_interior(s, tread_j, a, t, tol_riser)
-        rsel = riser_j != NONE
+        rsel = on_riser
         new_r = r
         levels = tread_j[tsel]
         if len(levels) >= 3 and levels.min() != levels.max():
-            jt = levels.astype(float)
             w = weight[tsel]
-            new_r = float(np.sum(w * jt * h[tsel]) / np.sum(w * jt * jt))
+            new_r = float(np.sum(w * levels * h[tsel]) / np.sum(w * levels * levels))
         else:
             bound = _rise_from_risers(h[rsel], riser_j[rsel])
             if bound is not None:
@@ -399,7 +405,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            A = np.stack([np.ones(len(jr)), jr.astype(float)], axis=1)
+            # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
+            A = np.stack([np.ones(len(jr)), jr + 0.0], axis=1)
             w = np.sqrt(weight[rsel])
             sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
