@@ -66,10 +66,11 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     if gravity is None:
         # every level surface in view (floor, landing, treads) shares the one up: fitted
         # together they pin it better than any one of them, a small landing least of all. A wall's
-        # band at a level's height is no level: walls (and posts) are kept out
-        off_walls = pts[~_tall_structures(g_pts)]
+        # band at a level's height is no level: walls (and posts) are kept out. The other rows of
+        # g_pts are taken as they are: a row's product is the same whatever rows go with it
+        off_walls = ~_tall_structures(g_pts)
         for _ in range(2):
-            refined = _refine_up_on_levels(geo.rows_times(off_walls, R.T))
+            refined = _refine_up_on_levels(g_pts[off_walls])
             if refined is None:
                 break
             up = geo.unit(R.T @ refined)
