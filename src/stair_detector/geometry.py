@@ -49,6 +49,12 @@ def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, 
     return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
 
 
+def sorted_percentiles(values: np.ndarray, q) -> np.ndarray:
+    """np.percentile(values, q) of ascending values, to the last bit: for a few hundred values,
+    np.percentile's partition and checks cost several times a sort."""
+    return run_percentiles(values, np.zeros(1, np.int64), np.array([len(values)]), np.asarray(q, dtype=float))
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 

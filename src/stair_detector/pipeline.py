@@ -187,7 +187,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         members = np.abs(z_sel - centre) < 0.03
         if np.count_nonzero(members) < fc.min_points:
             continue
-        reach = float(np.percentile(radial[members], 10))
+        reach = float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0])
         if reach < best_reach - 0.05:
             level, best_reach = centre, reach
     if level is None:
@@ -670,7 +670,7 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         c = q[m] - q[m].mean(axis=0)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
-        minor, major = np.ptp(np.percentile(c @ evecs, [5, 95], axis=0), axis=0)
+        minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
             n += int(m.sum())
@@ -683,15 +683,17 @@ def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> t
     """(lo, hi) of a step across the climb: its own returns' extent, grown over the returns on
     walls and posts that continue it without a gap (a riser's end meets the wall; a room wall a
     metre beside the flight is no part of it)."""
-    lo, hi = np.percentile(own, [0.5, 99.5])
+    lo, hi = geo.sorted_percentiles(np.sort(own), [0.5, 99.5])
     values = np.sort(with_walls)
-    gaps = np.diff(values) > max_gap_m
-    # the runs of values without a gap; the step spans those that overlap its own extent
-    run_id = np.concatenate([[0], np.cumsum(gaps)])
-    touching = np.unique(run_id[(values >= lo) & (values <= hi)])
-    if len(touching):
-        inside = np.isin(run_id, touching)
-        lo, hi = min(lo, np.percentile(values[inside], 0.5)), max(hi, np.percentile(values[inside], 99.5))
+    # the runs of values without a gap; the step spans those that overlap its own extent, which
+    # follow one another in the sorted values: one slice of them
+    run_starts = np.flatnonzero(np.diff(values) > max_gap_m) + 1
+    first, end = np.searchsorted(values, lo, "left"), np.searchsorted(values, hi, "right")
+    if first < end:
+        start = np.concatenate([[0], run_starts])[np.searchsorted(run_starts, first, "right")]
+        stop = np.append(run_starts, len(values))[np.searchsorted(run_starts, end - 1, "right")]
+        slice_lo, slice_hi = geo.sorted_percentiles(values[start:stop], [0.5, 99.5])
+        lo, hi = min(lo, slice_lo), max(hi, slice_hi)
     return float(lo), float(hi)
 
 
@@ -836,7 +838,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
-            return float(np.percentile(s[m], 2)), True
+            return float(geo.sorted_percentiles(np.sort(s[m]), 2)[0]), True
         return a + j * t, False
 
     levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n
@@ -925,7 +927,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     ext = np.array(extents)
     # a step seen only in part (occluded, or one ring arc across it) is narrower than the flight:
     # the outer quartile of the steps' ends, not their median
-    lat_lo, lat_hi = float(np.percentile(ext[:, 0], 25)), float(np.percentile(ext[:, 1], 75))
+    lat_lo, lat_hi = (float(geo.sorted_percentiles(ends, q)[0]) for ends, q in zip(np.sort(ext, axis=0).T, (25, 75)))
     if lat_hi - lat_lo < cfg.min_width_m:
         return _reject("narrower than min_width_m")
     if direction == "down":
