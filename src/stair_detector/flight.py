@@ -195,7 +195,9 @@ def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:
     seen = (fit.tread_j != NONE) & (fit.tread_j != 0) & (weight > 0)
     if seen.sum() < 3:
         return np.inf
-    return float(np.sqrt(np.average((h[seen] - fit.tread_j[seen] * fit.r) ** 2, weights=weight[seen])))
+    w = weight[seen]
+    # np.average's sums, without its checks
+    return float(np.sqrt((((h[seen] - fit.tread_j[seen] * fit.r) ** 2) * w).sum() / w.sum()))
 
 
 def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> ProfileFit:
@@ -413,7 +415,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
-            new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
+            w = weight[rsel]
+            new_a = float((s[rsel] * w).sum() / w.sum() - j0 * t)  # np.average's sums, without its checks
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
