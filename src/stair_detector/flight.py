@@ -130,15 +130,14 @@ def _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view):
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
     if not risers_in_view:  # every point is a tread's, an inlier when on its span and near its level
         return on_tread_span & (dt <= tol_tread), jt, np.zeros(len(s), bool), np.zeros(len(s))
-    dt[~on_tread_span] = np.inf
     jr = np.rint(s_rel)
     dr = np.abs(s - (a + jr * t))
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
-    dr[~on_riser_span] = np.inf
-    is_tread = (dt / tol_tread) <= (dr / tol_riser)
-    on_tread = is_tread & (dt <= tol_tread)
-    on_riser = ~is_tread
-    on_riser &= dr <= tol_riser
+    # a point on both spans goes to the element it is nearer to, in tolerances; one on a span alone
+    # to that span's element (by masks: storing infinities off the spans costs far more)
+    nearer_tread = (dt / tol_tread) <= (dr / tol_riser)
+    on_tread = on_tread_span & (dt <= tol_tread) & (nearer_tread | ~on_riser_span)
+    on_riser = on_riser_span & (dr <= tol_riser) & ~(nearer_tread & on_tread_span)
     return on_tread, jt, on_riser, jr
 
 
@@ -377,7 +376,7 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
     # weightless points take no part in the lattice: it is refined on the others alone, and
     # all points are assigned once at the end
     all_s, all_h, all_weight = s, h, weight
-    use = weight > 0
+    use = np.flatnonzero(weight > 0)
     s, h, weight = s[use], h[use], weight[use]
     for _ in range(10):
         if not _plausible(r, t, cfg):
@@ -388,7 +387,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             # a riser's ring arc near a tread level is no measure of that level: use tread interiors
             # (seen from above, a tread shows only its part by the nosing, and no riser above it)
             tsel &= tread_interior(s, tread_j, a, t, tol_riser)
-        rsel = on_riser
+        # the selections as indices: gathering by a mask costs three times np.flatnonzero and a take
+        tsel, rsel = np.flatnonzero(tsel), np.flatnonzero(on_riser)
         new_r = r
         levels = tread_j[tsel]
         if len(levels) >= 3 and levels.min() != levels.max():
