@@ -575,10 +575,12 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
+    # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
+    sel = np.flatnonzero(sel)
     idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    across = ~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    across = np.flatnonzero(~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5)))
     idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
