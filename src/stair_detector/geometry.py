@@ -67,9 +67,9 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
 
     The integer coordinates are packed into one key so that a 1-D sort does the grouping, several
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
-    (reductions down the columns of an (N, 3) array are slow), and the key is sorted as int32
-    when it fits, which sorts faster. A grid of few cells for its points (a map grid) is numbered
-    by a table of the occupied keys instead, without a sort.
+    (reductions down the columns of an (N, 3) array are slow), and the key is sorted with the
+    point's index packed below it when it fits in 31 bits. A grid of few cells for its points (a
+    map grid) is numbered by a table of the occupied keys instead, without a sort.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
@@ -89,9 +89,13 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
         number = np.cumsum(occupied)
         return number[key] - 1, int(number[-1])
     if n_keys < 2**31:
-        key = key.astype(np.int32)
-    order = np.argsort(key)
-    sorted_key = key[order]
+        # the point's index in the low 32 bits: a value sort of those is faster than an argsort,
+        # and any order of equal keys numbers the cells alike
+        packed = np.sort((key << 32) | np.arange(len(key)))
+        order, sorted_key = packed & 0xFFFFFFFF, packed >> 32
+    else:
+        order = np.argsort(key)
+        sorted_key = key[order]
     starts = np.empty(len(key), bool)
     starts[0] = True
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=starts[1:])
