@@ -301,10 +301,15 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     """
     j = np.round(h / r).astype(np.int64)
     near = np.flatnonzero((np.abs(h - j * r) <= tol_m) & (weight > 0) & (j < 0))
+    if len(near) == 0:
+        return []
     # every level's points as one run, in the cloud's order for their weight and by abscissa for
     # the percentiles of all levels at once
     by_level = near[np.argsort(j[near], kind="stable")]
-    levels, starts, counts = np.unique(j[by_level], return_index=True, return_counts=True)
+    # the levels' runs, read off their sorted indices (np.unique would sort them again)
+    j_by_level = j[by_level]
+    starts = np.flatnonzero(np.concatenate([[True], j_by_level[1:] != j_by_level[:-1]]))
+    levels, counts = j_by_level[starts], np.diff(np.append(starts, len(j_by_level)))
     s_by_level = s[near[np.lexsort((s[near], j[near]))]]
     big = counts >= min_points
     levels, starts, counts = levels[big], starts[big], counts[big]
