@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles
+from .geometry import rows_times, run_percentiles, sorted_median
 
 
 @dataclass
@@ -363,8 +363,8 @@ def _nosing_line(js: np.ndarray, ss: np.ndarray) -> tuple:
     """
     if len(js) >= 3:
         i, k = np.triu_indices(len(js), 1)
-        run = float(np.median((ss[k] - ss[i]) / (js[k] - js[i])))
-        a = float(np.median(ss - run * js))
+        run = float(sorted_median(np.sort((ss[k] - ss[i]) / (js[k] - js[i]))))
+        a = float(sorted_median(np.sort(ss - run * js)))
         near = np.abs(ss - (a + run * js)) <= 0.5 * abs(run)
         if 2 <= near.sum() < len(js):
             js, ss = js[near], ss[near]

@@ -55,6 +55,13 @@ def sorted_percentiles(values: np.ndarray, q) -> np.ndarray:
     return run_percentiles(values, np.zeros(1, np.int64), np.array([len(values)]), np.asarray(q, dtype=float))
 
 
+def sorted_median(values: np.ndarray) -> float:
+    """np.median(values) of ascending values, to the last bit: the middle value, or the mean of the
+    middle two taken as np.mean takes it; without np.median's partition and checks."""
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 

@@ -644,7 +644,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
         m = (tj == j) & clear
         if m.sum() < 3:
             continue
-        dh = h - float(np.median(h[m]))
+        dh = h - float(geo.sorted_median(np.sort(h[m])))
         has_above = np.bincount(cell[(dh >= 0.05) & (dh <= r - 0.02)], minlength=n_cells) > 0
         has_below = np.bincount(cell[(dh <= -0.05) & (dh >= -(r - 0.02))], minlength=n_cells) > 0
         level_cells = np.unique(cell[m])
@@ -828,7 +828,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         if j == 0:
             return 0.0, True  # the floor the heights are measured from
         m = (tj == j) & interior
-        return (float(np.median(h[m])), True) if m.sum() >= 3 else (j * r, False)
+        return (float(geo.sorted_median(np.sort(h[m]))), True) if m.sum() >= 3 else (j * r, False)
 
     def nosing_position(j):
         """Nosing j along d: riser j where it was seen, else the front edge of tread j."""
@@ -836,7 +836,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
             return a + j * t, False  # the part of its tread in view need not reach its front edge
         m = rj == j
         if m.sum() >= 3:
-            return float(np.median(s[m])), True
+            return float(geo.sorted_median(np.sort(s[m]))), True
         m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
