@@ -412,10 +412,13 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
-            A = np.stack([np.ones(len(jr)), jr + 0.0], axis=1)
             w = np.sqrt(weight[rsel])
-            sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
+            # the weighted design matrix [1, j] written in place: np.stack costs more than the fit
+            # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
+            A = np.empty((len(jr), 2))
+            A[:, 0] = w
+            np.multiply(jr + 0.0, w, out=A[:, 1])
+            sol, *_ = np.linalg.lstsq(A, s[rsel] * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
