@@ -633,7 +633,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
     level (5 cm to one rise less 2 cm off it). Away from its risers and the flight's sides a tread
     has a riser's returns on one side at most; a box's oblique side, cut at the lattice levels,
     passes for treads and has returns at every height through them."""
-    on_levels = np.isin(tj, levels)
+    on_levels = _one_of(tj, levels)
     if not on_levels.any():
         return 0.0
     lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
@@ -679,6 +679,15 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
     if n < 30:
         return None
     return np.linalg.eigh(pooled)[1][:, 0]
+
+
+def _one_of(values: np.ndarray, wanted: list) -> np.ndarray:
+    """np.isin(values, wanted) for a few wanted step indices: a comparison each costs less than
+    np.isin's set-up."""
+    found = np.zeros(len(values), bool)
+    for w in set(wanted):
+        found |= values == w
+    return found
 
 
 def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> tuple:
@@ -879,8 +888,8 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
     # the levels the steps join (the floor excluded) and, with their risers, all the steps' returns
-    treads_seen = np.isin(tj, steps + [j - 1 for j in steps if j - 1 != 0])
-    on_steps = treads_seen | np.isin(rj, steps)
+    treads_seen = _one_of(tj, steps + [j - 1 for j in steps if j - 1 != 0])
+    on_steps = treads_seen | _one_of(rj, steps)
     level_rms = float(np.sqrt(np.mean((h[treads_seen] - tj[treads_seen] * r) ** 2))) if treads_seen.any() else 0.0
     if direction == "down" and treads_seen.sum() >= 10 and level_rms > MAX_LEVEL_RMS_M:
         # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
