@@ -71,13 +71,13 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
 def _best_band(s, h, weight, tans, window):
     k = int(window / 0.01)
     # weightless points only set where the histogram starts and ends: bin the others alone
-    pos = weight > 0
-    s_pos, h_pos, w_pos = s[pos], h[pos], weight[pos]
+    pos = np.flatnonzero(weight > 0)
+    w_pos = weight[pos]
     lows, hists = [], []
     for tan_a in tans:
         c = h - s * tan_a
         lo = c.min()
-        bins = ((h_pos - s_pos * tan_a - lo) / 0.01).astype(np.int64)
+        bins = ((c[pos] - lo) / 0.01).astype(np.int64)
         hists.append(np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1))
         lows.append(lo)
     # the windows of all slopes at once, on the histograms padded with zeros to one length
