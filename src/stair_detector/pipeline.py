@@ -171,6 +171,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     sel = below & facing_up
     if sel.sum() < fc.min_points:
         sel = below
+    sel = np.flatnonzero(sel)  # gathered three times: by index, several times faster than by mask
     z_sel = z[sel]
     lo = z_sel.min()
     bins = np.arange(lo, -below_m + 0.02, 0.02)
