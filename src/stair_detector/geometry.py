@@ -197,7 +197,9 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
         dots = normals[start:start + 64] @ _HEMISPHERE.T
         np.abs(dots, out=dots)
-        support += (dots > cos_cone).sum(axis=0)  # count_nonzero along an axis casts first: slower
+        # a block's counts fit in a byte: summed as bytes, several times faster than as int64 (and
+        # count_nonzero along an axis casts first: slower still)
+        support += np.add.reduce((dots > cos_cone).view(np.uint8), axis=0, dtype=np.uint8)
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
