@@ -35,6 +35,15 @@ def rows_times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def wide_rows(rows: np.ndarray) -> np.ndarray:
+    """A copy of (N, 2) or (N, 3) rows laid out inside one column wider, for rows multiplied by
+    many vectors: OpenBLAS multiplies contiguous rows of two or three values by a vector about
+    three times slower than the same rows inside wider ones, to the same values."""
+    wide = np.empty((len(rows), rows.shape[1] + 1))[:, :rows.shape[1]]
+    wide[:] = rows
+    return wide
+
+
 def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
     """np.percentile(values[start:start + count], q) of every run of `values` sorted within runs,
     to the last bit (numpy's linear method: the same index, weight and interpolation), without a
@@ -239,6 +248,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
         sample = sample[off_walls]
+    sample = wide_rows(sample)  # multiplied by every candidate up
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
         # that finds the floor when no level plane was big enough to be found

@@ -450,7 +450,7 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
     Seen along the right direction every riser collapses to one abscissa; a few degrees off, a
     1 m wide riser smears over several centimetres and passes for a tread.
     """
-    q = xy[use]
+    q = geo.wide_rows(xy[use])  # multiplied by every candidate direction
     if len(q) < 20:
         return d
 
