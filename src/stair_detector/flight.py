@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles
+from .geometry import rows_times, run_percentiles, sorted_median
 
 
 @dataclass
@@ -71,13 +71,13 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
 def _best_band(s, h, weight, tans, window):
     k = int(window / 0.01)
     # weightless points only set where the histogram starts and ends: bin the others alone
-    pos = weight > 0
-    s_pos, h_pos, w_pos = s[pos], h[pos], weight[pos]
+    pos = np.flatnonzero(weight > 0)
+    w_pos = weight[pos]
     lows, hists = [], []
     for tan_a in tans:
         c = h - s * tan_a
         lo = c.min()
-        bins = ((h_pos - s_pos * tan_a - lo) / 0.01).astype(np.int64)
+        bins = ((c[pos] - lo) / 0.01).astype(np.int64)
         hists.append(np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1))
         lows.append(lo)
     # the windows of all slopes at once, on the histograms padded with zeros to one length
@@ -111,28 +111,34 @@ def _best_band(s, h, weight, tans, window):
 def assign(s: np.ndarray, h: np.ndarray, a: float, t: float, r: float, tol_tread: float, tol_riser: float,
            risers_in_view: bool = True):
     """Nearest tread or riser of the polyline for every profile point."""
+    on_tread, jt, on_riser, jr = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
     # lattice indices as integral floats, cast once at the end: the arithmetic takes no int casts
+    tread_j = np.where(on_tread, jt, NONE).astype(np.int64)
+    riser_j = np.where(on_riser, jr, NONE).astype(np.int64)
+    return on_tread | on_riser, tread_j, riser_j
+
+
+def _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view):
+    """(on a tread, level j, on a riser, riser j) of every profile point, the indices as integral
+    floats of the nearest level and riser whether or not the point is on them: the refinement's
+    loop masks them itself and takes no int casts."""
     h_rel = h / r
-    jt = np.round(h_rel)
+    jt = np.rint(h_rel)
     dt = np.abs(h - jt * r)
     # a tread j spans s in [a + j t, a + (j + 1) t]
     s_rel = (s - a) / t
     on_tread_span = (s_rel >= jt - tol_riser / t) & (s_rel <= jt + 1 + tol_riser / t)
     if not risers_in_view:  # every point is a tread's, an inlier when on its span and near its level
-        inlier = on_tread_span & (dt <= tol_tread)
-        return inlier, np.where(inlier, jt, NONE).astype(np.int64), np.full(len(s), NONE, np.int64)
-    dt[~on_tread_span] = np.inf
-    jr = np.round(s_rel)
+        return on_tread_span & (dt <= tol_tread), jt, np.zeros(len(s), bool), np.zeros(len(s))
+    jr = np.rint(s_rel)
     dr = np.abs(s - (a + jr * t))
     on_riser_span = (h_rel >= jr - 1 - tol_tread / r) & (h_rel <= jr + tol_tread / r)
-    dr[~on_riser_span] = np.inf
-    is_tread = (dt / tol_tread) <= (dr / tol_riser)
-    on_tread = is_tread & (dt <= tol_tread)
-    on_riser = ~is_tread
-    on_riser &= dr <= tol_riser
-    tread_j = np.where(on_tread, jt, NONE).astype(np.int64)
-    riser_j = np.where(on_riser, jr, NONE).astype(np.int64)
-    return on_tread | on_riser, tread_j, riser_j
+    # a point on both spans goes to the element it is nearer to, in tolerances; one on a span alone
+    # to that span's element (by masks: storing infinities off the spans costs far more)
+    nearer_tread = (dt / tol_tread) <= (dr / tol_riser)
+    on_tread = on_tread_span & (dt <= tol_tread) & (nearer_tread | ~on_riser_span)
+    on_riser = on_riser_span & (dr <= tol_riser) & ~(nearer_tread & on_tread_span)
+    return on_tread, jt, on_riser, jr
 
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
@@ -188,7 +194,9 @@ def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:
     seen = (fit.tread_j != NONE) & (fit.tread_j != 0) & (weight > 0)
     if seen.sum() < 3:
         return np.inf
-    return float(np.sqrt(np.average((h[seen] - fit.tread_j[seen] * fit.r) ** 2, weights=weight[seen])))
+    w = weight[seen]
+    # np.average's sums, without its checks
+    return float(np.sqrt((((h[seen] - fit.tread_j[seen] * fit.r) ** 2) * w).sum() / w.sum()))
 
 
 def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> ProfileFit:
@@ -300,10 +308,15 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     """
     j = np.round(h / r).astype(np.int64)
     near = np.flatnonzero((np.abs(h - j * r) <= tol_m) & (weight > 0) & (j < 0))
+    if len(near) == 0:
+        return []
     # every level's points as one run, in the cloud's order for their weight and by abscissa for
     # the percentiles of all levels at once
     by_level = near[np.argsort(j[near], kind="stable")]
-    levels, starts, counts = np.unique(j[by_level], return_index=True, return_counts=True)
+    # the levels' runs, read off their sorted indices (np.unique would sort them again)
+    j_by_level = j[by_level]
+    starts = np.flatnonzero(np.concatenate([[True], j_by_level[1:] != j_by_level[:-1]]))
+    levels, counts = j_by_level[starts], np.diff(np.append(starts, len(j_by_level)))
     s_by_level = s[near[np.lexsort((s[near], j[near]))]]
     big = counts >= min_points
     levels, starts, counts = levels[big], starts[big], counts[big]
@@ -326,7 +339,7 @@ def _unbroken_weight(strips: list) -> float:
 
 def tread_interior(s: np.ndarray, tread_j: np.ndarray, a: float, t: float, margin_m: float) -> np.ndarray:
     """Points of tread j lying clear of the risers at its two ends."""
-    s_rel = s - (a + tread_j.astype(float) * t)
+    s_rel = s - (a + tread_j * t)
     return (s_rel > margin_m) & (s_rel < t - margin_m)
 
 
@@ -357,8 +370,8 @@ def _nosing_line(js: np.ndarray, ss: np.ndarray) -> tuple:
     """
     if len(js) >= 3:
         i, k = np.triu_indices(len(js), 1)
-        run = float(np.median((ss[k] - ss[i]) / (js[k] - js[i])))
-        a = float(np.median(ss - run * js))
+        run = float(sorted_median(np.sort((ss[k] - ss[i]) / (js[k] - js[i]))))
+        a = float(sorted_median(np.sort(ss - run * js)))
         near = np.abs(ss - (a + run * js)) <= 0.5 * abs(run)
         if 2 <= near.sum() < len(js):
             js, ss = js[near], ss[near]
@@ -375,24 +388,24 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
     # weightless points take no part in the lattice: it is refined on the others alone, and
     # all points are assigned once at the end
     all_s, all_h, all_weight = s, h, weight
-    use = weight > 0
+    use = np.flatnonzero(weight > 0)
     s, h, weight = s[use], h[use], weight[use]
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
-        _, tread_j, riser_j = assign(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
-        tsel = (tread_j != NONE) & (tread_j != 0)
+        on_tread, tread_j, on_riser, riser_j = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+        tsel = on_tread & (tread_j != 0)
         if risers_in_view:
             # a riser's ring arc near a tread level is no measure of that level: use tread interiors
             # (seen from above, a tread shows only its part by the nosing, and no riser above it)
             tsel &= tread_interior(s, tread_j, a, t, tol_riser)
-        rsel = riser_j != NONE
+        # the selections as indices: gathering by a mask costs three times np.flatnonzero and a take
+        tsel, rsel = np.flatnonzero(tsel), np.flatnonzero(on_riser)
         new_r = r
         levels = tread_j[tsel]
         if len(levels) >= 3 and levels.min() != levels.max():
-            jt = levels.astype(float)
             w = weight[tsel]
-            new_r = float(np.sum(w * jt * h[tsel]) / np.sum(w * jt * jt))
+            new_r = float(np.sum(w * levels * h[tsel]) / np.sum(w * levels * levels))
         else:
             bound = _rise_from_risers(h[rsel], riser_j[rsel])
             if bound is not None:
@@ -406,14 +419,19 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            A = np.stack([np.ones(len(jr)), jr.astype(float)], axis=1)
             w = np.sqrt(weight[rsel])
-            sol, *_ = np.linalg.lstsq(A * w[:, None], s[rsel] * w, rcond=None)
+            # the weighted design matrix [1, j] written in place: np.stack costs more than the fit
+            # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
+            A = np.empty((len(jr), 2))
+            A[:, 0] = w
+            np.multiply(jr + 0.0, w, out=A[:, 1])
+            sol, *_ = np.linalg.lstsq(A, s[rsel] * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
-            new_a = float(np.average(s[rsel], weights=weight[rsel]) - j0 * t)
+            w = weight[rsel]
+            new_a = float((s[rsel] * w).sum() / w.sum() - j0 * t)  # np.average's sums, without its checks
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4

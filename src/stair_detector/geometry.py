@@ -35,6 +35,15 @@ def rows_times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def wide_rows(rows: np.ndarray) -> np.ndarray:
+    """A copy of (N, 2) or (N, 3) rows laid out inside one column wider, for rows multiplied by
+    many vectors: OpenBLAS multiplies contiguous rows of two or three values by a vector about
+    three times slower than the same rows inside wider ones, to the same values."""
+    wide = np.empty((len(rows), rows.shape[1] + 1))[:, :rows.shape[1]]
+    wide[:] = rows
+    return wide
+
+
 def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
     """np.percentile(values[start:start + count], q) of every run of `values` sorted within runs,
     to the last bit (numpy's linear method: the same index, weight and interpolation), without a
@@ -49,6 +58,19 @@ def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, 
     return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
 
 
+def sorted_percentiles(values: np.ndarray, q) -> np.ndarray:
+    """np.percentile(values, q) of ascending values, to the last bit: for a few hundred values,
+    np.percentile's partition and checks cost several times a sort."""
+    return run_percentiles(values, np.zeros(1, np.int64), np.array([len(values)]), np.asarray(q, dtype=float))
+
+
+def sorted_median(values: np.ndarray) -> float:
+    """np.median(values) of ascending values, to the last bit: the middle value, or the mean of the
+    middle two taken as np.mean takes it; without np.median's partition and checks."""
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
@@ -61,9 +83,9 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
 
     The integer coordinates are packed into one key so that a 1-D sort does the grouping, several
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
-    (reductions down the columns of an (N, 3) array are slow), and the key is sorted as int32
-    when it fits, which sorts faster. A grid of few cells for its points (a map grid) is numbered
-    by a table of the occupied keys instead, without a sort.
+    (reductions down the columns of an (N, 3) array are slow), and the key is sorted with the
+    point's index packed below it when it fits in 31 bits. A grid of few cells for its points (a
+    map grid) is numbered by a table of the occupied keys instead, without a sort.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
@@ -83,9 +105,13 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
         number = np.cumsum(occupied)
         return number[key] - 1, int(number[-1])
     if n_keys < 2**31:
-        key = key.astype(np.int32)
-    order = np.argsort(key)
-    sorted_key = key[order]
+        # the point's index in the low 32 bits: a value sort of those is faster than an argsort,
+        # and any order of equal keys numbers the cells alike
+        packed = np.sort((key << 32) | np.arange(len(key)))
+        order, sorted_key = packed & 0xFFFFFFFF, packed >> 32
+    else:
+        order = np.argsort(key)
+        sorted_key = key[order]
     starts = np.empty(len(key), bool)
     starts[0] = True
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=starts[1:])
@@ -180,7 +206,9 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
         dots = normals[start:start + 64] @ _HEMISPHERE.T
         np.abs(dots, out=dots)
-        support += (dots > cos_cone).sum(axis=0)  # count_nonzero along an axis casts first: slower
+        # a block's counts fit in a byte: summed as bytes, several times faster than as int64 (and
+        # count_nonzero along an axis casts first: slower still)
+        support += np.add.reduce((dots > cos_cone).view(np.uint8), axis=0, dtype=np.uint8)
     order = np.argsort(-support)
     chosen: list = []
     for idx in order:
@@ -222,6 +250,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
         sample = sample[off_walls]
+    sample = wide_rows(sample)  # multiplied by every candidate up
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
         # that finds the floor when no level plane was big enough to be found

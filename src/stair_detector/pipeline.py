@@ -66,10 +66,11 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     if gravity is None:
         # every level surface in view (floor, landing, treads) shares the one up: fitted
         # together they pin it better than any one of them, a small landing least of all. A wall's
-        # band at a level's height is no level: walls (and posts) are kept out
-        off_walls = pts[~_tall_structures(g_pts)]
+        # band at a level's height is no level: walls (and posts) are kept out. The other rows of
+        # g_pts are taken as they are: a row's product is the same whatever rows go with it
+        off_walls = ~_tall_structures(g_pts)
         for _ in range(2):
-            refined = _refine_up_on_levels(geo.rows_times(off_walls, R.T))
+            refined = _refine_up_on_levels(g_pts[off_walls])
             if refined is None:
                 break
             up = geo.unit(R.T @ refined)
@@ -170,6 +171,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     sel = below & facing_up
     if sel.sum() < fc.min_points:
         sel = below
+    sel = np.flatnonzero(sel)  # gathered three times: by index, several times faster than by mask
     z_sel = z[sel]
     lo = z_sel.min()
     bins = np.arange(lo, -below_m + 0.02, 0.02)
@@ -186,7 +188,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         members = np.abs(z_sel - centre) < 0.03
         if np.count_nonzero(members) < fc.min_points:
             continue
-        reach = float(np.percentile(radial[members], 10))
+        reach = float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0])
         if reach < best_reach - 0.05:
             level, best_reach = centre, reach
     if level is None:
@@ -448,7 +450,7 @@ def _refine_direction(xy: np.ndarray, use: np.ndarray, d: np.ndarray, span_deg: 
     Seen along the right direction every riser collapses to one abscissa; a few degrees off, a
     1 m wide riser smears over several centimetres and passes for a tread.
     """
-    q = xy[use]
+    q = geo.wide_rows(xy[use])  # multiplied by every candidate direction
     if len(q) < 20:
         return d
 
@@ -574,10 +576,12 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     margin = 0.3
     sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
+    # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
+    sel = np.flatnonzero(sel)
     idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = g_nrm[idx]
-    across = ~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5))
+    across = np.flatnonzero(~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5)))
     idx, p = idx[across], p[across]
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
@@ -644,7 +648,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
     level (5 cm to one rise less 2 cm off it). Away from its risers and the flight's sides a tread
     has a riser's returns on one side at most; a box's oblique side, cut at the lattice levels,
     passes for treads and has returns at every height through them."""
-    on_levels = np.isin(tj, levels)
+    on_levels = _one_of(tj, levels)
     if not on_levels.any():
         return 0.0
     lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
@@ -655,7 +659,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
         m = (tj == j) & clear
         if m.sum() < 3:
             continue
-        dh = h - float(np.median(h[m]))
+        dh = h - float(geo.sorted_median(np.sort(h[m])))
         has_above = np.bincount(cell[(dh >= 0.05) & (dh <= r - 0.02)], minlength=n_cells) > 0
         has_below = np.bincount(cell[(dh <= -0.05) & (dh >= -(r - 0.02))], minlength=n_cells) > 0
         level_cells = np.unique(cell[m])
@@ -683,7 +687,7 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         c = q[m] - q[m].mean(axis=0)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
-        minor, major = np.ptp(np.percentile(c @ evecs, [5, 95], axis=0), axis=0)
+        minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
             n += int(m.sum())
@@ -692,19 +696,30 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
     return np.linalg.eigh(pooled)[1][:, 0]
 
 
+def _one_of(values: np.ndarray, wanted: list) -> np.ndarray:
+    """np.isin(values, wanted) for a few wanted step indices: a comparison each costs less than
+    np.isin's set-up."""
+    found = np.zeros(len(values), bool)
+    for w in set(wanted):
+        found |= values == w
+    return found
+
+
 def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> tuple:
     """(lo, hi) of a step across the climb: its own returns' extent, grown over the returns on
     walls and posts that continue it without a gap (a riser's end meets the wall; a room wall a
     metre beside the flight is no part of it)."""
-    lo, hi = np.percentile(own, [0.5, 99.5])
+    lo, hi = geo.sorted_percentiles(np.sort(own), [0.5, 99.5])
     values = np.sort(with_walls)
-    gaps = np.diff(values) > max_gap_m
-    # the runs of values without a gap; the step spans those that overlap its own extent
-    run_id = np.concatenate([[0], np.cumsum(gaps)])
-    touching = np.unique(run_id[(values >= lo) & (values <= hi)])
-    if len(touching):
-        inside = np.isin(run_id, touching)
-        lo, hi = min(lo, np.percentile(values[inside], 0.5)), max(hi, np.percentile(values[inside], 99.5))
+    # the runs of values without a gap; the step spans those that overlap its own extent, which
+    # follow one another in the sorted values: one slice of them
+    run_starts = np.flatnonzero(np.diff(values) > max_gap_m) + 1
+    first, end = np.searchsorted(values, lo, "left"), np.searchsorted(values, hi, "right")
+    if first < end:
+        start = np.concatenate([[0], run_starts])[np.searchsorted(run_starts, first, "right")]
+        stop = np.append(run_starts, len(values))[np.searchsorted(run_starts, end - 1, "right")]
+        slice_lo, slice_hi = geo.sorted_percentiles(values[start:stop], [0.5, 99.5])
+        lo, hi = min(lo, slice_lo), max(hi, slice_hi)
     return float(lo), float(hi)
 
 
@@ -837,7 +852,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         if j == 0:
             return 0.0, True  # the floor the heights are measured from
         m = (tj == j) & interior
-        return (float(np.median(h[m])), True) if m.sum() >= 3 else (j * r, False)
+        return (float(geo.sorted_median(np.sort(h[m]))), True) if m.sum() >= 3 else (j * r, False)
 
     def nosing_position(j):
         """Nosing j along d: riser j where it was seen, else the front edge of tread j."""
@@ -845,11 +860,11 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
             return a + j * t, False  # the part of its tread in view need not reach its front edge
         m = rj == j
         if m.sum() >= 3:
-            return float(np.median(s[m])), True
+            return float(geo.sorted_median(np.sort(s[m]))), True
         m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
-            return float(np.percentile(s[m], 2)), True
+            return float(geo.sorted_percentiles(np.sort(s[m]), 2)[0]), True
         return a + j * t, False
 
     levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n
@@ -888,8 +903,8 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
     # the levels the steps join (the floor excluded) and, with their risers, all the steps' returns
-    treads_seen = np.isin(tj, steps + [j - 1 for j in steps if j - 1 != 0])
-    on_steps = treads_seen | np.isin(rj, steps)
+    treads_seen = _one_of(tj, steps + [j - 1 for j in steps if j - 1 != 0])
+    on_steps = treads_seen | _one_of(rj, steps)
     level_rms = float(np.sqrt(np.mean((h[treads_seen] - tj[treads_seen] * r) ** 2))) if treads_seen.any() else 0.0
     if direction == "down" and treads_seen.sum() >= 10 and level_rms > MAX_LEVEL_RMS_M:
         # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
@@ -938,7 +953,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     ext = np.array(extents)
     # a step seen only in part (occluded, or one ring arc across it) is narrower than the flight:
     # the outer quartile of the steps' ends, not their median
-    lat_lo, lat_hi = float(np.percentile(ext[:, 0], 25)), float(np.percentile(ext[:, 1], 75))
+    lat_lo, lat_hi = (float(geo.sorted_percentiles(ends, q)[0]) for ends, q in zip(np.sort(ext, axis=0).T, (25, 75)))
     if lat_hi - lat_lo < cfg.min_width_m:
         return _reject("narrower than min_width_m")
     if direction == "down":
