@@ -622,19 +622,20 @@ def _pooled_slope(x: np.ndarray, y: np.ndarray, groups: np.ndarray, keep: list) 
     return num / den if den > 0.01 else 0.0
 
 
-def _steps_are_flat(s, h, tj, rj, steps, sensor_h: float, max_tread_deg: float = 5.0,
+def _steps_are_flat(s, h, tj, rj, steps, sensor_h: Optional[float], max_tread_deg: float = 5.0,
                     max_riser_deg: float = 20.0) -> bool:
     """Treads level along the climb and risers upright: what tells steps from a ramp.
 
-    Seen from below (a robot pitched on the flight, `sensor_h` above the floor) the treads are
-    only grazed, and their few returns smear along the beams, a few degrees off level; the risers
-    then hold the returns, and stand upright, which no ramp's returns do.
+    Seen from below by a robot pitched on the flight (its sensor `sensor_h` above the floor; None
+    when not pitched) the treads are only grazed, and their few returns smear along the beams, a
+    few degrees off level; the risers then hold the returns, and stand upright. From a robot on
+    the floor, a box's side beside a ramp does too (URG 1088).
     """
     riser_slope = abs(_pooled_slope(h, s, rj, steps))
     if abs(_pooled_slope(s, h, tj, steps)) <= np.tan(np.radians(max_tread_deg)):
         return riser_slope <= np.tan(np.radians(max_riser_deg))
     on_treads, on_risers = np.isin(tj, steps), np.isin(rj, steps)
-    grazed = on_treads.any() and np.median(h[on_treads]) > sensor_h
+    grazed = sensor_h is not None and on_treads.any() and np.median(h[on_treads]) > sensor_h
     return (grazed and on_risers.sum() >= RISERS_OVER_GRAZED_TREADS * on_treads.sum()
             and riser_slope <= np.tan(np.radians(UPRIGHT_DEG)))
 
@@ -929,7 +930,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     # a ramp fits a fine staircase within the tolerances, but its treads are not level. Seen from
     # above a flight shows treads only, as ring arcs whose spread along the climb says little of
     # their tilt: there the rise lattice check above is the test
-    if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_h=-floor_h):
+    if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_h=-floor_h if pitched else None):
         return _reject("treads not level or risers not upright")
     if direction == "up" and _walled_treads(s, lat, h, tj, interior, [j for j in steps if j != 0], r) > MAX_WALLED_TREADS:
         return _reject("returns above and below the treads: vertical sides cut at the levels")

@@ -369,6 +369,16 @@ def test_treads_grazed_from_below_are_steps_when_the_risers_stand_upright(seed, 
     assert abs(stair.width_m - truth.width_m) <= TOL["width_m"], stair.width_m
 
 
+# held-out URG 1088, a ramp: a box's upright side beside it holds 13 times the returns of the
+# "treads" fitted on the ramp, which tilt 8 deg. The robot stands on the floor, not pitched on a
+# flight, so nothing is grazed from below and the tilted treads reject it
+def test_upright_box_side_beside_a_ramp_is_no_flight():
+    seed = 1088
+    frame = simulate(random_scene("ramp", seed, "urg04lx"), "urg04lx", seed)
+    assert not frame.truth.is_staircase
+    assert detect(frame.points, Config(seed=seed)).staircases == []
+
+
 # URG 4047 (seed set 4000): the flight above a pitched tilting laser shows its risers alone, and
 # 4 steps of 0.221 m put the few returns near levels within tolerance as well as 5 of 0.177 m do;
 # the true lattice explains a quarter more of the risers' returns
