@@ -416,6 +416,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
 
 
 STAIR_PLANE_AGREE = 0.2  # a level plane whose points' normals agree with it less may be a stair plane
+MAX_VOTE_BIAS_DEG = 8.0  # how far the treads' own points may move a voted axis (seen: up to 5 deg)
 
 
 def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, normals: np.ndarray,
@@ -435,10 +436,13 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     # a vote SHARPER than the level wins over it in estimate_up as it is
     if not facing or max(sharpness) >= SHARPER * level_sharp:
         return level
-    # the vote itself is biased: a degree or more of it blurs the treads' levels
+    # the vote itself is biased: a degree or more of it blurs the treads' levels. A refinement
+    # that moves it further than a vote's bias found no treads along it (URG 7037: a vote 61 deg
+    # off up, moved 24 deg onto a wall)
     on_treads = [_level_axis_on_treads(points, normals, axis) for axis in facing]
     facing = [(axis, up) for axis, up, sharp in zip(facing, on_treads, sharpness)
-              if max(sharp, level_sharpness(sample, up)) >= level_sharp]
+              if axis @ up >= np.cos(np.radians(MAX_VOTE_BIAS_DEG))
+              and max(sharp, level_sharpness(sample, up)) >= level_sharp]
     if not facing:
         return level
     return max(facing, key=lambda pair: pair[0][2])[1]

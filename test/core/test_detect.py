@@ -357,6 +357,16 @@ def test_pitched_tilting_laser_takes_up_from_the_treads_not_the_stair_plane(seed
     assert abs(stair.run_m - truth.run_m) <= TOL["run_m"], stair.run_m
 
 
+# URG 7037 (seed set 7000): the only vote as sharp as the stair plane is 61 deg off up, and the
+# points facing along it are a wall's; refined on them it moved 24 deg, and up came out 89 deg off
+def test_vote_moved_far_by_its_points_is_no_treads_up():
+    seed = 7037
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 1.5
+    assert _best(result).steps == frame.truth.steps_visible
+
+
 # pool scenes URG 2037 and HDL-32E 2072: a robot pitched on the flight sees the treads above it
 # from below, grazed, their returns a few degrees off level; the upright risers hold the returns
 @pytest.mark.parametrize("seed,sensor", [(2037, "urg04lx"), (2072, "hdl32e")])
