@@ -440,12 +440,12 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     # that moves it further than a vote's bias found no treads along it (URG 7037: a vote 61 deg
     # off up, moved 24 deg onto a wall)
     on_treads = [_level_axis_on_treads(points, normals, axis) for axis in facing]
-    facing = [(axis, up) for axis, up, sharp in zip(facing, on_treads, sharpness)
-              if axis @ up >= np.cos(np.radians(MAX_VOTE_BIAS_DEG))
-              and max(sharp, level_sharpness(sample, up)) >= level_sharp]
-    if not facing:
+    stand_ins = [(axis, up) for axis, up, sharp in zip(facing, on_treads, sharpness)
+                 if axis @ up >= np.cos(np.radians(MAX_VOTE_BIAS_DEG))
+                 and max(sharp, level_sharpness(sample, up)) >= level_sharp]
+    if not stand_ins:
         return level
-    return max(facing, key=lambda pair: pair[0][2])[1]
+    return max(stand_ins, key=lambda pair: pair[0][2])[1]
 
 
 def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndarray,

@@ -634,8 +634,8 @@ def _steps_are_flat(s, h, tj, rj, steps, sensor_h: Optional[float], max_tread_de
     riser_slope = abs(_pooled_slope(h, s, rj, steps))
     if abs(_pooled_slope(s, h, tj, steps)) <= np.tan(np.radians(max_tread_deg)):
         return riser_slope <= np.tan(np.radians(max_riser_deg))
-    on_treads, on_risers = np.isin(tj, steps), np.isin(rj, steps)
-    grazed = sensor_h is not None and on_treads.any() and np.median(h[on_treads]) > sensor_h
+    on_treads, on_risers = _one_of(tj, steps), _one_of(rj, steps)
+    grazed = sensor_h is not None and on_treads.any() and geo.sorted_median(np.sort(h[on_treads])) > sensor_h
     return (grazed and on_risers.sum() >= RISERS_OVER_GRAZED_TREADS * on_treads.sum()
             and riser_slope <= np.tan(np.radians(UPRIGHT_DEG)))
 
