@@ -17,6 +17,10 @@ def _best(result):
     return result.staircases[0]
 
 
+def _up_error_deg(result, truth) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(result.up, truth.up), -1, 1))))
+
+
 def _check(stair, truth, steps_slack=1):
     assert stair.direction == truth.direction
     for key, tol in TOL.items():
@@ -67,7 +71,7 @@ def test_descending_tilting_urg_seen_from_the_landing(seed):
     frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx")
     result = detect(frame.points, Config())
     # up is estimated: the sweep shows the flight's stair plane larger than the landing
-    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 2.0
+    assert _up_error_deg(result, frame.truth) < 2.0
     _check(_best(result), frame.truth)
 
 
@@ -139,7 +143,7 @@ def test_robot_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e")
     result = detect(frame.points, Config())
     # up is estimated: the sensor is pitched 15 to 35 deg nose-up
-    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 1.0
+    assert _up_error_deg(result, frame.truth) < 1.0
     _check(_best(result), frame.truth)
 
 
@@ -163,7 +167,7 @@ def test_tilting_urg_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx")
     result = detect(frame.points, Config())
     # up is estimated although the stair plane outgrows what the sweep sees of any level
-    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 1.5
+    assert _up_error_deg(result, frame.truth) < 1.5
     _check(_best(result), frame.truth)
 
 
@@ -350,7 +354,7 @@ def test_pitched_tilting_laser_takes_up_from_the_treads_not_the_stair_plane(seed
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
     result = detect(frame.points, Config(seed=seed))
     truth = frame.truth
-    assert np.degrees(np.arccos(np.clip(np.dot(result.up, truth.up), -1, 1))) < 1.0
+    assert _up_error_deg(result, truth) < 1.0
     stair = _best(result)
     assert stair.direction == "up" and abs(stair.steps - truth.steps_visible) <= 1, stair.steps
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
@@ -363,7 +367,7 @@ def test_vote_moved_far_by_its_points_is_no_treads_up():
     seed = 7037
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
     result = detect(frame.points, Config(seed=seed))
-    assert np.degrees(np.arccos(np.clip(np.dot(result.up, frame.truth.up), -1, 1))) < 1.5
+    assert _up_error_deg(result, frame.truth) < 1.5
     assert _best(result).steps == frame.truth.steps_visible
 
 
