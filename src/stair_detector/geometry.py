@@ -368,7 +368,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         rest, rest_n = rest[pick], rest_n[pick]
     total = len(rest)
     sample = rest
-    scores, agreements = [], []
+    scores, agreements, thickness = [], [], []
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
@@ -380,8 +380,9 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if len(inliers) < 0.02 * total:
             break
         if abs(normal[2]) >= cos_tilt:
-            lsq, _ = fit_plane_lsq(rest[inliers])
+            lsq, lsq_d = fit_plane_lsq(rest[inliers])
             level = lsq if lsq[2] > 0 else -lsq
+            thickness.append(float(np.sqrt(np.mean((rows_times(rest[inliers], lsq) + lsq_d) ** 2))))
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
@@ -395,7 +396,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         rest, rest_n = rest[keep], rest_n[keep]
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
-    if levels and agreements[order[0]] < STAIR_PLANE_AGREE:
+    # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
+    if levels and agreements[order[0]] < STAIR_PLANE_AGREE and thickness[order[0]] >= STAIR_PLANE_RMS_M:
         levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
     wall_up = None
     for i in range(len(walls)):
@@ -416,6 +418,11 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
 
 
 STAIR_PLANE_AGREE = 0.2  # a level plane whose points' normals agree with it less may be a stair plane
+# ... and one whose inliers lie further from it (RMS) too: stair planes 1.4 to 1.7 cm, levels 0.7 to 1.1
+STAIR_PLANE_RMS_M = 0.0125
+# a slab's sharpness is its own thickness: the treads' up comes out as sharp as it, a hair more or
+# less (URG 1057: 0.998 of it; 11027: 0.988; 8097: 0.916, each within 0.1 deg of the true up)
+STAND_IN_SHARPNESS = 0.9
 MAX_VOTE_BIAS_DEG = 8.0  # how far the treads' own points may move a voted axis (seen: up to 5 deg)
 
 
@@ -425,10 +432,10 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
 
     A robot pitched on a flight lies parallel to its stair plane, which then passes for a level: its
     points face their treads' up, a voted normal axis more than 10 deg from the plane. Refined on
-    the treads' own points, it stands in for the level when the cloud is at least as sharp under
-    the vote or under the refined axis (but not so much sharper that the vote wins anyway).
-    A lidar's landing also has normals that disagree with it, but there the vote is biased 15 to
-    25 deg by the rings, and blurrier.
+    the treads' own points, it stands in for the level when the cloud is nearly as sharp under the
+    vote or under the refined axis as under the plane (but not so much sharper that the vote wins
+    anyway). Called only for a level as thick as a stair plane: a lidar's landing also has normals
+    that disagree with it, but its inliers lie thin.
     """
     level_sharp = level_sharpness(sample, level)
     facing = [axis * np.sign(axis[2]) for axis in level_axes if abs(axis @ level) < np.cos(np.radians(10))]
@@ -442,7 +449,7 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     on_treads = [_level_axis_on_treads(points, normals, axis) for axis in facing]
     stand_ins = [(axis, up) for axis, up, sharp in zip(facing, on_treads, sharpness)
                  if axis @ up >= np.cos(np.radians(MAX_VOTE_BIAS_DEG))
-                 and max(sharp, level_sharpness(sample, up)) >= level_sharp]
+                 and max(sharp, level_sharpness(sample, up)) >= STAND_IN_SHARPNESS * level_sharp]
     if not stand_ins:
         return level
     return max(stand_ins, key=lambda pair: pair[0][2])[1]

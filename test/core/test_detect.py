@@ -348,8 +348,11 @@ def test_pitched_tilting_laser_with_no_level_below_it(seed):
 # URG 1057 (held-out set), 2037 (pool) and 7067 (seed set 7000): a tilting laser pitched on the
 # flight lies parallel to its stair plane, whose points' normals disagree with it, and which holds
 # more returns than any level; it passed for the floor, 34 and 28 deg off up in 1057 and 7067, and
-# 2037's up came out 1.8 deg off, its rise 2.5 cm. The treads' own points give up
-@pytest.mark.parametrize("seed", [1057, 2037, 7067])
+# 2037's up came out 1.8 deg off, its rise 2.5 cm. The treads' own points give up. In 1057 and
+# 11027 (seed set 11000) the treads' up is within 0.1 deg of the truth and yet 0.2 and 1.2 % less
+# sharp than the stair plane: a stair plane is told by its thickness, and the treads' up need only
+# come near its sharpness
+@pytest.mark.parametrize("seed", [1057, 2037, 7067, 11027])
 def test_pitched_tilting_laser_takes_up_from_the_treads_not_the_stair_plane(seed):
     frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
     result = detect(frame.points, Config(seed=seed))
