@@ -121,6 +121,9 @@ def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
     return padded[1:-1] + side * (padded[:-2] + padded[2:])
 
 
+LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest extent
+
+
 def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
     z = np.ascontiguousarray(g_pts[:, 2])
@@ -141,8 +144,14 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
         q = g_pts[np.flatnonzero(np.abs(z - level) < 0.02)]  # rows by index: faster than by mask
-        if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
-            parts.append(q - q.mean(axis=0))
+        if len(q) < 30 or np.ptp(q[:, 0]) + np.ptp(q[:, 1]) <= 1.0:
+            continue
+        centred = q - q.mean(axis=0)
+        # a strip (one ring arc, one scan line) tilts freely about its own length, and a slanted
+        # surface crosses a height band as one: only an area pins the normal (URG 2117: a strip
+        # 4 cm wide moved a 1.0 deg up to 4.4 deg)
+        if np.sqrt(np.linalg.eigvalsh(centred.T @ centred / len(q))[1]) >= LEVEL_BAND_MIN_WIDTH_M:
+            parts.append(centred)
     if len(parts) < 1:
         return None
     stacked = np.concatenate(parts)
