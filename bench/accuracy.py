@@ -8,8 +8,10 @@
 Numpy only (plus the result and truth dicts), so a test can import it: `sys.path` needs `bench/`.
 
 Matching. On a staircase scene every reported staircase is a candidate; one is localised on the
-flight when the midpoint of its first nosing lies within `match_radius_m` of the midpoint of one
-of the truth's nosings (steps ahead of the sensor). A detection without nosing points (the thesis
+flight when the midpoint of its first nosing lies within `match_radius_m` of one of the truth's
+nosings (steps ahead of the sensor), taken as the segment between its ends: a flight seen in part
+across (a lidar on the top landing sees the near half of the treads below under its field of
+view) is found where its seen part lies, and its width is scored as an error. A detection without nosing points (the thesis
 method when its lines fail) is localised when the truth's nosing midpoints lie within
 `plane_tolerance_m` of its plane (median). The nearest localised candidate is the true positive;
 every other reported staircase is a false positive, and on a ramp or room scene every reported
@@ -64,13 +66,31 @@ def _truth_midpoints(truth: dict) -> np.ndarray:
     return np.array(mids).reshape(-1, 3)
 
 
-def _locate(stair: dict, truth_mids: np.ndarray, match_radius_m: float, plane_tolerance_m: float) -> Optional[float]:
+def _truth_segments(truth: dict) -> np.ndarray:
+    """(N, 2, 3) ends of the truth's nosings, the first nosing alone when no list is given."""
+    pairs = [(_vec(a), _vec(b)) for a, b in truth.get("nosings") or []]
+    pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+    if not pairs:
+        a, b = _vec(truth.get("first_nosing_left")), _vec(truth.get("first_nosing_right"))
+        pairs = [] if a is None or b is None else [(a, b)]
+    return np.array(pairs).reshape(-1, 2, 3)
+
+
+def _distance_to_segments(p: np.ndarray, segments: np.ndarray) -> float:
+    a, b = segments[:, 0], segments[:, 1]
+    ab = b - a
+    along = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(p - (a + along[:, None] * ab), axis=1)))
+
+
+def _locate(stair: dict, truth_mids: np.ndarray, truth_segments: np.ndarray, match_radius_m: float,
+            plane_tolerance_m: float) -> Optional[float]:
     """Distance used to match (smaller is better), or None when the staircase is not on the flight."""
     if len(truth_mids) == 0:
         return 0.0  # nothing to localise against: accept
     mid = _midpoint(stair.get("first_nosing_left"), stair.get("first_nosing_right"))
     if mid is not None:
-        d = float(np.min(np.linalg.norm(truth_mids - mid, axis=1)))
+        d = _distance_to_segments(mid, truth_segments)
         return d if d <= match_radius_m else None
     plane = stair.get("plane")
     if plane is not None and len(plane) == 4 and np.all(np.isfinite(plane)):
@@ -109,9 +129,9 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
     # rule, truth.step_seen: 8 returns on a step's riser or on the two levels it joins) is out of
     # sight: finding it is a bonus, missing it no miss
     row["in_sight"] = int(gt.get("steps_visible") or 0) >= MIN_VISIBLE_STEPS
-    mids = _truth_midpoints(gt)
+    mids, segments = _truth_midpoints(gt), _truth_segments(gt)
     located = [(d, i) for i, s in enumerate(stairs)
-               if (d := _locate(s, mids, match_radius_m, plane_tolerance_m)) is not None]
+               if (d := _locate(s, mids, segments, match_radius_m, plane_tolerance_m)) is not None]
     if not located:
         row["fn"] = int(row["in_sight"])
         return row
