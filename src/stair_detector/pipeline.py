@@ -162,6 +162,12 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
     return normal
 
 
+MAX_FLOOR_TILT_DEG = 10.0  # a floor plane tilted more against the cloud's up is no floor...
+# ...unless this share of its returns, and this many times floor.min_points, lie within RANSAC's
+# distance of one height
+STRIP_FLOOR_SHARE, STRIP_FLOOR_POINTS_FACTOR = 0.8, 4
+
+
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
@@ -216,12 +222,22 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     normal, d, inl = fit
     if normal[2] < 0:
         normal, d = -normal, -d
-    if normal[2] < np.cos(np.radians(10.0)):
-        return None
-    # least-squares polish on the inliers: RANSAC's normal is only as good as its three samples
-    normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
-    if normal[2] < 0:
-        normal, d = -normal, -d
+    if normal[2] >= np.cos(np.radians(MAX_FLOOR_TILT_DEG)):
+        # least-squares polish on the inliers: RANSAC's normal is only as good as its three samples
+        normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
+        if normal[2] < 0:
+            normal, d = -normal, -d
+    else:
+        # a strip of floor (a tilting laser's view of a short landing, 10 cm deep) tilts any plane
+        # fitted to it toward the beams, along which the range noise smears it (URG 12116: 13 deg).
+        # When its returns lie at one height the level is level in the cloud's up; a level of a
+        # few dozen returns is no floor on that evidence (URG 12077: 30 returns of a tread behind)
+        z_cand = z[cand]
+        height = geo.sorted_median(np.sort(z_cand))
+        at_height = np.count_nonzero(np.abs(z_cand - height) < fc.ransac_distance_m)
+        if at_height < max(STRIP_FLOOR_SHARE * len(cand), STRIP_FLOOR_POINTS_FACTOR * fc.min_points):
+            return None
+        normal, d = np.array([0.0, 0.0, 1.0]), -height
     dist = geo.rows_times(g_pts, normal) + d
     on_floor = np.abs(dist) < max(fc.ransac_distance_m, 0.02)
     if on_floor.sum() < fc.min_points:

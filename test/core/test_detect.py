@@ -366,6 +366,19 @@ def test_level_strip_does_not_tilt_up():
     assert _up_error_deg(detect(frame.points, Config(seed=seed)), frame.truth) < 1.5
 
 
+# URG 12116 (seed set 12000): the top landing is seen as a strip 10 cm deep; the range noise smears
+# it along the steep beams, so every plane fitted to it tilts 13 to 14 deg and no floor was found.
+# Its returns lie at one height: the floor is level in the cloud's up
+def test_floor_seen_as_a_strip_is_level_in_the_clouds_up():
+    seed = 12116
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert result.floor is not None
+    stair = _best(result)
+    assert stair.direction == "down" and stair.steps == frame.truth.steps_visible, stair.steps
+    assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"], stair.rise_m
+
+
 # URG 1057 (held-out set), 2037 (pool) and 7067 (seed set 7000): a tilting laser pitched on the
 # flight lies parallel to its stair plane, whose points' normals disagree with it, and which holds
 # more returns than any level; it passed for the floor, 34 and 28 deg off up in 1057 and 7067, and
