@@ -68,9 +68,9 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # together they pin it better than any one of them, a small landing least of all. A wall's
         # band at a level's height is no level: walls (and posts) are kept out. The other rows of
         # g_pts are taken as they are: a row's product is the same whatever rows go with it
-        off_walls = ~_tall_structures(g_pts)
+        off_walls = np.flatnonzero(~_tall_structures(g_pts))
         for _ in range(2):
-            refined = _refine_up_on_levels(g_pts[off_walls])
+            refined = _refine_up_on_levels(g_pts, off_walls)
             if refined is None:
                 break
             up = geo.unit(R.T @ refined)
@@ -121,9 +121,10 @@ def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
     return padded[1:-1] + side * (padded[:-2] + padded[2:])
 
 
-def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
-    """Common normal of the horizontal levels below the sensor, in the gravity frame, or None."""
-    z = np.ascontiguousarray(g_pts[:, 2])
+def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
+    """Common normal of the horizontal levels below the sensor among the `rows` of g_pts, in the
+    gravity frame, or None."""
+    z = g_pts[rows, 2]
     below = z[z < -0.1]
     if len(below) < 100:
         return None
@@ -137,10 +138,14 @@ def _refine_up_on_levels(g_pts: np.ndarray, max_change_deg: float = 3.0, max_lev
             chosen.append(i)
         if len(chosen) == max_levels:
             break
+    # every level lies within half a bin above the highest point below -0.1: the points within
+    # 0.02 of one lie below -0.075, and each level is looked for among those alone
+    near_levels = np.flatnonzero(z < -0.06)
+    z_near = z[near_levels]
     parts = []
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
-        q = g_pts[np.flatnonzero(np.abs(z - level) < 0.02)]  # rows by index: faster than by mask
+        q = g_pts[rows[near_levels[np.abs(z_near - level) < 0.02]]]  # rows by index: faster than by mask
         if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
             parts.append(q - q.mean(axis=0))
     if len(parts) < 1:
