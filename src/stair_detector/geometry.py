@@ -85,7 +85,8 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
     (reductions down the columns of an (N, 3) array are slow), and the key is sorted with the
     point's index packed below it when it fits in 31 bits. A grid of few cells for its points (a
-    map grid) is numbered by a table of the occupied keys instead, without a sort.
+    map grid) is numbered by a table of the occupied keys instead, without a sort. The cells are
+    counted off in int32 (a cloud's points fit), a running sum about twice as fast as in int64.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
@@ -102,8 +103,8 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     if n_keys <= _TABLE_CELLS_PER_POINT * len(key):
         occupied = np.zeros(int(n_keys), bool)
         occupied[key] = True
-        number = np.cumsum(occupied)
-        return number[key] - 1, int(number[-1])
+        number = np.cumsum(occupied, dtype=np.int32)
+        return number[key].astype(np.int64) - 1, int(number[-1])
     if n_keys < 2**31:
         # the point's index in the low 32 bits: a value sort of those is faster than an argsort,
         # and any order of equal keys numbers the cells alike
@@ -116,7 +117,7 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     starts[0] = True
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=starts[1:])
     inverse = np.empty(len(key), np.int64)
-    inverse[order] = np.cumsum(starts) - 1
+    inverse[order] = np.cumsum(starts, dtype=np.int32) - 1
     return inverse, int(inverse[order[-1]]) + 1
 
 
