@@ -490,8 +490,8 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
 
     open3d 0.20's segment_plane with every trial run (probability 1: its early stop depends on
     thread timing), re-done in numpy with the very same trials, scores, choice and least-squares
-    polish, so that it gives the same planes to the last bit; but the trials are scored a block at
-    a time as one table of distances instead of a pass over the points each: 3x faster.
+    polish, so that it gives the same planes to the last bit; but the trials are scored together,
+    a block at a time, instead of a pass over the points each (`_supports`).
     """
     n = len(points)
     if n < 3:
@@ -506,15 +506,7 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     p0 = p0[spans]
     offsets = -((a * p0[:, 0] + b * p0[:, 1]) + c * p0[:, 2])
     columns = np.ascontiguousarray(points.T)
-    support = np.zeros(len(a), np.int64)
-    # a block's (trials x points) table stays in the cache, in the same two buffers throughout
-    buffers = np.empty((2, _RANSAC_BLOCK, n))
-    for i in range(0, len(a), _RANSAC_BLOCK):
-        block = slice(i, i + _RANSAC_BLOCK)
-        rows = len(a[block])
-        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block], buffers[:, :rows])
-        # counted row by row: count_nonzero along an axis casts and sums, several times slower
-        support[block] = [np.count_nonzero(row) for row in dist < distance_m]
+    support = _supports(columns, a, b, c, offsets, distance_m)
     if len(support) == 0 or support.max() == 0:
         return None
     # the most inliers; among equals the smallest RMS distance (squares summed in order, as open3d)
@@ -530,7 +522,39 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     return model[:3] / norm, float(model[3] / norm), inliers
 
 
-_RANSAC_BLOCK = 8
+def _supports(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+              distance_m: float) -> np.ndarray:
+    """Inlier count of every plane (a, b, c, d) over the points (columns of the (3, N) `columns`),
+    as open3d counts them: |a x + b y + c z + d| < distance_m, the terms added in open3d's order.
+
+    The distances of a block of planes come from one matrix product (four passes over its table
+    instead of eight: twice as fast), which adds the terms in another order. Either sum lies within
+    4.5e-16 (|a x| + |b y| + |c z| + |d|) of the exact value, so the two differ by less than a
+    thousandth of `margin`: a point further than the margin from the threshold is counted alike
+    either way, and a block with any point nearer to it (next to none) is counted again in open3d's
+    order.
+    """
+    n = columns.shape[1]
+    homogeneous = np.empty((4, n))
+    homogeneous[:3] = columns
+    homogeneous[3] = 1.0
+    planes = np.stack([a, b, c, d], axis=1)
+    margin = 1e-12 * (float(np.abs(columns).sum(axis=0).max(initial=0.0)) + float(np.abs(d).max(initial=0.0)) + 1.0)
+    surely_in, maybe_in = distance_m - margin, distance_m + margin
+    support = np.zeros(len(planes), np.int64)
+    # blocks of products small enough to stay on one BLAS thread, their table in the cache
+    rows = max(1, _GEMM_ONE_THREAD // (4 * n))
+    table = np.empty((min(rows, len(planes)), n))
+    for i in range(0, len(planes), rows):
+        block = slice(i, i + rows)
+        dist = np.matmul(planes[block], homogeneous, out=table[:len(planes[block])])
+        np.abs(dist, out=dist)
+        # counted row by row: count_nonzero along an axis casts and sums, several times slower
+        support[block] = [np.count_nonzero(row) for row in dist < surely_in]
+        if np.count_nonzero(dist < maybe_in) != support[block].sum():
+            exact = _plane_distances(columns, a[block], b[block], c[block], d[block], np.empty((2, len(dist), n)))
+            support[block] = [np.count_nonzero(row) for row in exact < distance_m]
+    return support
 
 
 def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
