@@ -388,7 +388,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
     # weightless points take no part in the lattice: it is refined on the others alone, and
     # all points are assigned once at the end
     all_s, all_h, all_weight = s, h, weight
-    use = np.flatnonzero(weight > 0)
+    weighted = weight > 0
+    use = np.flatnonzero(weighted)
     s, h, weight = s[use], h[use], weight[use]
     for _ in range(10):
         if not _plausible(r, t, cfg):
@@ -404,8 +405,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
         new_r = r
         levels = tread_j[tsel]
         if len(levels) >= 3 and levels.min() != levels.max():
-            w = weight[tsel]
-            new_r = float(np.sum(w * levels * h[tsel]) / np.sum(w * levels * levels))
+            w_levels = weight[tsel] * levels
+            new_r = float((w_levels * h[tsel]).sum() / (w_levels * levels).sum())
         else:
             bound = _rise_from_risers(h[rsel], riser_j[rsel])
             if bound is not None:
@@ -443,8 +444,8 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
     inlier, tread_j, riser_j = assign(all_s, all_h, a, t, r, tol_tread, tol_riser, risers_in_view)
     tread_all, riser_all = tread_j, riser_j
     # weightless points (walls) may lie on the polyline, but they are no evidence of a step
-    tread_j = np.where(all_weight > 0, tread_j, NONE)
-    riser_j = np.where(all_weight > 0, riser_j, NONE)
+    tread_j = np.where(weighted, tread_j, NONE)
+    riser_j = np.where(weighted, riser_j, NONE)
     if risers_in_view:
         score = float(all_weight[inlier].sum())
     else:
