@@ -1,6 +1,7 @@
 """Small geometric building blocks shared by the detectors: clean-up, normals, up, planes."""
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from dataclasses import dataclass
@@ -304,8 +305,17 @@ def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
     padded = np.zeros(len(counts) + 2 * (window // 2))
     hist = padded[window // 2:window // 2 + len(counts)]
     hist[:] = counts
-    mean = np.convolve(padded, np.ones(window) / window, mode="valid")
-    return float(np.sum(np.abs(hist - mean)) / len(bins))
+    # np.convolve's own correlation with the reversed kernel, the same one: np.convolve's
+    # checks and its kernel's making cost more than the running mean of a few hundred bins
+    mean = np.correlate(padded, _running_mean_kernel(window), mode="valid")
+    return float(np.abs(hist - mean).sum() / len(bins))
+
+
+@functools.lru_cache(maxsize=None)
+def _running_mean_kernel(window: int) -> np.ndarray:
+    kernel = np.ones(window) / window
+    kernel.flags.writeable = False
+    return kernel
 
 
 def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarray:
