@@ -147,7 +147,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: fl
         level = lo + (i + 0.5) * 0.01
         q = g_pts[rows[near_levels[np.abs(z_near - level) < 0.02]]]  # rows by index: faster than by mask
         if len(q) >= 30 and np.ptp(q[:, 0]) + np.ptp(q[:, 1]) > 1.0:
-            parts.append(q - q.mean(axis=0))
+            parts.append(q - geo.column_means(q))
     if len(parts) < 1:
         return None
     stacked = np.concatenate(parts)
