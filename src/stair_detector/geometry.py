@@ -1,6 +1,7 @@
 """Small geometric building blocks shared by the detectors: clean-up, normals, up, planes."""
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from dataclasses import dataclass
@@ -85,7 +86,8 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     times faster than np.unique over rows; the coordinates are worked on as contiguous rows
     (reductions down the columns of an (N, 3) array are slow), and the key is sorted with the
     point's index packed below it when it fits in 31 bits. A grid of few cells for its points (a
-    map grid) is numbered by a table of the occupied keys instead, without a sort.
+    map grid) is numbered by a table of the occupied keys instead, without a sort. The cells are
+    counted off in int32 (a cloud's points fit), a running sum about twice as fast as in int64.
     """
     if len(points) == 0:
         return np.empty(0, np.int64), 0
@@ -102,8 +104,8 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     if n_keys <= _TABLE_CELLS_PER_POINT * len(key):
         occupied = np.zeros(int(n_keys), bool)
         occupied[key] = True
-        number = np.cumsum(occupied)
-        return number[key] - 1, int(number[-1])
+        number = np.cumsum(occupied, dtype=np.int32)
+        return number[key].astype(np.int64) - 1, int(number[-1])
     if n_keys < 2**31:
         # the point's index in the low 32 bits: a value sort of those is faster than an argsort,
         # and any order of equal keys numbers the cells alike
@@ -116,7 +118,7 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     starts[0] = True
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=starts[1:])
     inverse = np.empty(len(key), np.int64)
-    inverse[order] = np.cumsum(starts) - 1
+    inverse[order] = np.cumsum(starts, dtype=np.int32) - 1
     return inverse, int(inverse[order[-1]]) + 1
 
 
@@ -303,8 +305,17 @@ def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
     padded = np.zeros(len(counts) + 2 * (window // 2))
     hist = padded[window // 2:window // 2 + len(counts)]
     hist[:] = counts
-    mean = np.convolve(padded, np.ones(window) / window, mode="valid")
-    return float(np.sum(np.abs(hist - mean)) / len(bins))
+    # np.convolve's own correlation with the reversed kernel, the same one: np.convolve's
+    # checks and its kernel's making cost more than the running mean of a few hundred bins
+    mean = np.correlate(padded, _running_mean_kernel(window), mode="valid")
+    return float(np.abs(hist - mean).sum() / len(bins))
+
+
+@functools.lru_cache(maxsize=None)
+def _running_mean_kernel(window: int) -> np.ndarray:
+    kernel = np.ones(window) / window
+    kernel.flags.writeable = False
+    return kernel
 
 
 def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarray:
@@ -483,9 +494,15 @@ def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndar
 TREAD_FACING_DEG, PIECE_GAP_M, MIN_PIECE_POINTS = 15.0, 0.08, 30
 
 
+def column_means(rows: np.ndarray) -> np.ndarray:
+    """rows.mean(axis=0) of (N, K) rows, to the last bit, in about half the time: numpy sums down
+    an array's rows one after another, as a running sum does, and divides by N."""
+    return np.add.accumulate(rows, axis=0)[-1] / len(rows)
+
+
 def fit_plane_lsq(points: np.ndarray) -> tuple:
     """(unit normal, d) of the least-squares plane n.p + d = 0."""
-    centroid = points.mean(axis=0)
+    centroid = column_means(points)
     _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
     normal = vt[-1]
     return normal, -float(normal @ centroid)
@@ -496,8 +513,8 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
 
     open3d 0.20's segment_plane with every trial run (probability 1: its early stop depends on
     thread timing), re-done in numpy with the very same trials, scores, choice and least-squares
-    polish, so that it gives the same planes to the last bit; but the trials are scored a block at
-    a time as one table of distances instead of a pass over the points each: 3x faster.
+    polish, so that it gives the same planes to the last bit; but the trials are scored together,
+    a block at a time, instead of a pass over the points each (`_supports`).
     """
     n = len(points)
     if n < 3:
@@ -512,15 +529,7 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     p0 = p0[spans]
     offsets = -((a * p0[:, 0] + b * p0[:, 1]) + c * p0[:, 2])
     columns = np.ascontiguousarray(points.T)
-    support = np.zeros(len(a), np.int64)
-    # a block's (trials x points) table stays in the cache, in the same two buffers throughout
-    buffers = np.empty((2, _RANSAC_BLOCK, n))
-    for i in range(0, len(a), _RANSAC_BLOCK):
-        block = slice(i, i + _RANSAC_BLOCK)
-        rows = len(a[block])
-        dist = _plane_distances(columns, a[block], b[block], c[block], offsets[block], buffers[:, :rows])
-        # counted row by row: count_nonzero along an axis casts and sums, several times slower
-        support[block] = [np.count_nonzero(row) for row in dist < distance_m]
+    support = _supports(columns, a, b, c, offsets, distance_m)
     if len(support) == 0 or support.max() == 0:
         return None
     # the most inliers; among equals the smallest RMS distance (squares summed in order, as open3d)
@@ -536,7 +545,39 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     return model[:3] / norm, float(model[3] / norm), inliers
 
 
-_RANSAC_BLOCK = 8
+def _supports(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+              distance_m: float) -> np.ndarray:
+    """Inlier count of every plane (a, b, c, d) over the points (columns of the (3, N) `columns`),
+    as open3d counts them: |a x + b y + c z + d| < distance_m, the terms added in open3d's order.
+
+    The distances of a block of planes come from one matrix product (four passes over its table
+    instead of eight: twice as fast), which adds the terms in another order. Either sum lies within
+    4.5e-16 (|a x| + |b y| + |c z| + |d|) of the exact value, so the two differ by less than a
+    thousandth of `margin`: a point further than the margin from the threshold is counted alike
+    either way, and a block with any point nearer to it (next to none) is counted again in open3d's
+    order.
+    """
+    n = columns.shape[1]
+    homogeneous = np.empty((4, n))
+    homogeneous[:3] = columns
+    homogeneous[3] = 1.0
+    planes = np.stack([a, b, c, d], axis=1)
+    margin = 1e-12 * (float(np.abs(columns).sum(axis=0).max(initial=0.0)) + float(np.abs(d).max(initial=0.0)) + 1.0)
+    surely_in, maybe_in = distance_m - margin, distance_m + margin
+    support = np.zeros(len(planes), np.int64)
+    # blocks of products small enough to stay on one BLAS thread, their table in the cache
+    rows = max(1, _GEMM_ONE_THREAD // (4 * n))
+    table = np.empty((min(rows, len(planes)), n))
+    for i in range(0, len(planes), rows):
+        block = slice(i, i + rows)
+        dist = np.matmul(planes[block], homogeneous, out=table[:len(planes[block])])
+        np.abs(dist, out=dist)
+        # counted row by row: count_nonzero along an axis casts and sums, several times slower
+        support[block] = [np.count_nonzero(row) for row in dist < surely_in]
+        if np.count_nonzero(dist < maybe_in) != support[block].sum():
+            exact = _plane_distances(columns, a[block], b[block], c[block], d[block], np.empty((2, len(dist), n)))
+            support[block] = [np.count_nonzero(row) for row in exact < distance_m]
+    return support
 
 
 def _plane_distances(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
