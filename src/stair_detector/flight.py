@@ -170,12 +170,32 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # the treads' edges set the run from the first pass; the band's slope, smeared by the
         # landing and the floor below, can only spoil the start
         starts = [(float(np.clip(r_try / tan_a, cfg.run_min_m, cfg.run_max_m)), r_try) for r_try in rises]
-    starts += [(t_try, t_try * tan_a) for t_try in _run_candidates(s, weight, cfg)]
+    runs = _run_candidates(s, weight, cfg)
+    starts += [(t_try, t_try * tan_a) for t_try in runs]
     best = None
     for t_try, r_try in starts:
         fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
         if fit is not None and (best is None or fit.score > best.score):
             best = fit
+    if best is not None and risers_in_view and best.t > cfg.run_max_m:
+        # the band's slope pairs each rise with a run and puts nosing 0 at a; a far flight's few
+        # returns tilt it (HDL-32E 8070: 19 deg for 29), and the lattice then settles on a run
+        # longer than any accepted (0.55 m for 0.35). The rise and run periodograms paired
+        # directly, with nosing 0 where the risers' returns say for that pair, start from the right
+        # lattice. Only then, and it must explain clearly more returns: free pairs fit clutter too
+        slopes = (np.tan(np.radians(cfg.slope_min_deg)), np.tan(np.radians(cfg.slope_max_deg)))
+        paired = best
+        for r_try in rises:
+            for t_try in runs:
+                at_risers = _riser_phase(s, h, weight, t_try, r_try)
+                if at_risers is None or not slopes[0] <= r_try / t_try <= slopes[1]:
+                    continue
+                fit = _refine(s, h, weight, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, True)
+                if fit is not None and fit.score > paired.score:
+                    paired = fit
+        # the run alone was wrong: a pair that changes the rise too fitted something else
+        if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
+            best = paired
     if best is not None and risers_in_view:
         best = _resolve_alias(best, s, h, weight, cfg, tol_tread, tol_riser)
     elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:
@@ -187,6 +207,27 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         if half is not None and half.score > best.score:
             best = half
     return best
+
+
+def _riser_phase(s: np.ndarray, h: np.ndarray, weight: np.ndarray, t: float, r: float,
+                 bin_m: float = 0.01) -> Optional[float]:
+    """Where nosing 0 lies for a lattice of run t and rise r, from the risers' returns, or None.
+
+    A return on riser j stands at s = a + j t with its height between (j - 1) r and j r: every
+    riser's returns pile up at s - ceil(h / r) t = a, while a tread's spread over a run.
+    """
+    if not (t > 0 and r > 0) or len(s) == 0:
+        return None
+    v = s - np.ceil(h / r) * t
+    lo = float(v.min())
+    bins = ((v - lo) / bin_m).astype(np.int64)
+    counts = np.bincount(bins, weights=weight)
+    if len(counts) < 3 or counts.max() <= 0:
+        return None
+    smooth = counts.copy()
+    smooth[1:] += 0.5 * counts[:-1]
+    smooth[:-1] += 0.5 * counts[1:]
+    return lo + (int(np.argmax(smooth)) + 0.5) * bin_m
 
 
 def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:
@@ -233,6 +274,8 @@ def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> 
     return best
 
 
+PAIRED_SCORE_GAIN = 1.2  # how many more returns a lattice started from the periodograms' pair must explain
+PAIRED_MAX_RISE_CHANGE_M = 0.01
 ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few
 
 

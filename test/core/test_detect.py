@@ -379,6 +379,20 @@ def test_floor_seen_as_a_strip_is_level_in_the_clouds_up():
     assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"], stair.rise_m
 
 
+# HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
+# 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
+# on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
+# risers, give the flight
+def test_far_flight_gets_its_run_from_the_periodograms_pair():
+    seed = 8070
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
+    assert abs(stair.run_m - truth.run_m) <= TOL["run_m"], stair.run_m
+    assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
+
+
 # URG 1057 (held-out set), 2037 (pool) and 7067 (seed set 7000): a tilting laser pitched on the
 # flight lies parallel to its stair plane, whose points' normals disagree with it, and which holds
 # more returns than any level; it passed for the floor, 34 and 28 deg off up in 1057 and 7067, and
