@@ -391,9 +391,10 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if len(inliers) < 0.02 * total:
             break
         if abs(normal[2]) >= cos_tilt:
-            lsq, lsq_d = fit_plane_lsq(rest[inliers])
+            on_plane = rest[inliers]
+            lsq, lsq_d = fit_plane_lsq(on_plane)
             level = lsq if lsq[2] > 0 else -lsq
-            thickness.append(float(np.sqrt(np.mean((rows_times(rest[inliers], lsq) + lsq_d) ** 2))))
+            thickness.append(float(np.sqrt(np.mean((rows_times(on_plane, lsq) + lsq_d) ** 2))))
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
