@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles, sorted_median
+from .geometry import rows_times, run_percentiles, smooth3, sorted_median
 
 
 @dataclass
@@ -187,10 +187,12 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         paired = best
         for r_try in rises:
             for t_try in runs:
-                at_risers = _riser_phase(s, h, weight, t_try, r_try)
-                if at_risers is None or not slopes[0] <= r_try / t_try <= slopes[1]:
+                if not slopes[0] <= r_try / t_try <= slopes[1]:
                     continue
-                fit = _refine(s, h, weight, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, True)
+                at_risers = _riser_phase(s, h, weight, t_try, r_try)
+                if at_risers is None:
+                    continue
+                fit = _refine(s, h, weight, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                 if fit is not None and fit.score > paired.score:
                     paired = fit
         # the run alone was wrong: a pair that changes the rise too fitted something else
@@ -224,10 +226,7 @@ def _riser_phase(s: np.ndarray, h: np.ndarray, weight: np.ndarray, t: float, r: 
     counts = np.bincount(bins, weights=weight)
     if len(counts) < 3 or counts.max() <= 0:
         return None
-    smooth = counts.copy()
-    smooth[1:] += 0.5 * counts[:-1]
-    smooth[:-1] += 0.5 * counts[1:]
-    return lo + (int(np.argmax(smooth)) + 0.5) * bin_m
+    return lo + (int(np.argmax(smooth3(counts, 0.5))) + 0.5) * bin_m
 
 
 def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:

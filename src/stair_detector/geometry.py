@@ -72,6 +72,14 @@ def sorted_median(values: np.ndarray) -> float:
     return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
 
 
+def smooth3(hist: np.ndarray, side: float) -> np.ndarray:
+    """Each bin plus `side` times its two neighbours; same length as hist, even for one or two bins
+    (np.convolve's "same" mode returns the longer of its inputs)."""
+    padded = np.zeros(len(hist) + 2)
+    padded[1:-1] = hist
+    return padded[1:-1] + side * (padded[:-2] + padded[2:])
+
+
 def to_o3d(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 

@@ -113,14 +113,6 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
 
 
-def _smooth3(hist: np.ndarray, side: float) -> np.ndarray:
-    """Each bin plus `side` times its two neighbours; same length as hist, even for one or two bins
-    (np.convolve's "same" mode returns the longer of its inputs)."""
-    padded = np.zeros(len(hist) + 2)
-    padded[1:-1] = hist
-    return padded[1:-1] + side * (padded[:-2] + padded[2:])
-
-
 LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest extent
 
 
@@ -133,7 +125,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: fl
         return None
     lo = below.min()
     hist = np.bincount(((below - lo) / 0.01).astype(np.int64))
-    smooth = _smooth3(hist, 1.0)
+    smooth = geo.smooth3(hist, 1.0)
     peaks = [i for i in np.argsort(-smooth)[:40] if smooth[i] >= 60]
     chosen = []
     for i in peaks:
@@ -198,7 +190,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     if len(bins) < 2:
         return None
     hist, edges = np.histogram(z_sel, bins=bins)
-    smooth = _smooth3(hist, 0.5)
+    smooth = geo.smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
     radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
