@@ -57,15 +57,6 @@ def _midpoint(left, right) -> Optional[np.ndarray]:
     return None if a is None or b is None else (a + b) / 2.0
 
 
-def _truth_midpoints(truth: dict) -> np.ndarray:
-    mids = [_midpoint(a, b) for a, b in truth.get("nosings") or []]
-    mids = [m for m in mids if m is not None]
-    if not mids:
-        m = _midpoint(truth.get("first_nosing_left"), truth.get("first_nosing_right"))
-        mids = [] if m is None else [m]
-    return np.array(mids).reshape(-1, 3)
-
-
 def _truth_segments(truth: dict) -> np.ndarray:
     """(N, 2, 3) ends of the truth's nosings, the first nosing alone when no list is given."""
     pairs = [(_vec(a), _vec(b)) for a, b in truth.get("nosings") or []]
@@ -129,7 +120,8 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
     # rule, truth.step_seen: 8 returns on a step's riser or on the two levels it joins) is out of
     # sight: finding it is a bonus, missing it no miss
     row["in_sight"] = int(gt.get("steps_visible") or 0) >= MIN_VISIBLE_STEPS
-    mids, segments = _truth_midpoints(gt), _truth_segments(gt)
+    segments = _truth_segments(gt)
+    mids = segments.mean(axis=1)
     located = [(d, i) for i, s in enumerate(stairs)
                if (d := _locate(s, mids, segments, match_radius_m, plane_tolerance_m)) is not None]
     if not located:
