@@ -163,6 +163,8 @@ MAX_FLOOR_TILT_DEG = 10.0  # a floor plane tilted more against the cloud's up is
 # ...unless this share of its returns, and this many times floor.min_points, lie within RANSAC's
 # distance of one height
 STRIP_FLOOR_SHARE, STRIP_FLOOR_POINTS_FACTOR = 0.8, 4
+REACH_TIE_M = 0.05  # levels whose nearest returns lie this close alike are seen as near...
+TIED_FLOOR_COUNT_FACTOR = 3  # ...and then the one with this many times the returns is the floor
 
 
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float):
@@ -170,7 +172,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
 
     Among the horizontal levels at least `below_m` below the sensor, that is the one seen nearest
     to it: looking out from the robot, its own floor (or landing, or step) comes into view before
-    any other.
+    any other. Of two levels seen about as near, the one with far more returns.
     Walls fill more height bins than a small landing does, so the strongest level is no guide.
     """
     fc = config.floor
@@ -194,15 +196,20 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
     radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
-    level, best_reach = None, np.inf
+    level, best_reach, best_count = None, np.inf, 0
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
         members = np.abs(z_sel - centre) < 0.03
-        if np.count_nonzero(members) < fc.min_points:
+        count = np.count_nonzero(members)
+        if count < fc.min_points:
             continue
         reach = float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0])
-        if reach < best_reach - 0.05:
-            level, best_reach = centre, reach
+        # a lidar's lowest ring meets the landing it stands on and the tread just below its edge at
+        # about one reach: of two levels that near alike, the one with far more returns is the
+        # floor (HDL-32E 5091: a landing of 1843 returns at 1.19 m lost to a tread of 293 at 1.23)
+        if reach < best_reach - REACH_TIE_M or (reach < best_reach + REACH_TIE_M
+                                               and count > TIED_FLOOR_COUNT_FACTOR * best_count):
+            level, best_reach, best_count = centre, min(reach, best_reach), count
     if level is None:
         return None
     near = np.abs(z - level) < 0.06

@@ -379,6 +379,20 @@ def test_floor_seen_as_a_strip_is_level_in_the_clouds_up():
     assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"], stair.rise_m
 
 
+# HDL-32E 5091 (seed set 5000): the lowest ring meets the top landing (1843 returns) and the tread
+# just below its edge (293) at one reach, 1.19 and 1.23 m; the lower level was taken for the floor,
+# every height was 1.5 cm off the lattice and the flight of 11 steps was rejected as a ramp
+def test_floor_is_the_level_with_far_more_returns_among_the_nearest():
+    seed = 5091
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    result = detect(frame.points, Config(seed=seed))
+    up = np.asarray(frame.truth.up)
+    assert np.median(result.floor.points @ up) == pytest.approx(-frame.truth.floor_plane[3], abs=0.02)
+    stair = _best(result)
+    assert stair.direction == "down" and stair.steps == frame.truth.steps_visible, stair.steps
+    _check(stair, frame.truth, steps_slack=0)
+
+
 # HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
 # 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
 # on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
