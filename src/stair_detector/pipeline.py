@@ -77,15 +77,16 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
             R = geo.rotation_to_up(up)
             g_pts = geo.rows_times(pts, R.T)
     g_nrm = geo.rows_times(normals, R.T)
-    floor = _find_floor(g_pts, g_nrm, config, below_m=0.15)
+    pitched = _is_pitched(R)
+    floor = _find_floor(g_pts, g_nrm, config, below_m=0.15, pitched=pitched)
     if floor is None:
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
         # robot pitched on a flight may see no level lower than the tread ahead
-        floor = _find_floor(g_pts, g_nrm, config, below_m=0.05)
-    if floor is None and _is_pitched(R):
+        floor = _find_floor(g_pts, g_nrm, config, below_m=0.05, pitched=pitched)
+    if floor is None and pitched:
         # a tilting laser pitched on a flight may see no level below it: the level nearest in view
         # (a tread ahead) stands in for the floor
-        floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0)
+        floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0, pitched=pitched)
     timer.lap("floor")
 
     floor_result = None
@@ -165,9 +166,10 @@ MAX_FLOOR_TILT_DEG = 10.0  # a floor plane tilted more against the cloud's up is
 STRIP_FLOOR_SHARE, STRIP_FLOOR_POINTS_FACTOR = 0.8, 4
 REACH_TIE_M = 0.05  # levels whose nearest returns lie this close alike are seen as near...
 TIED_FLOOR_COUNT_FACTOR = 3  # ...and then the one with this many times the returns is the floor
+FLOOR_PEAK_SHARE, PITCHED_FLOOR_PEAK_SHARE = 0.01, 0.05  # a level's least share of the strongest one's returns
 
 
-def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float):
+def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float, pitched: bool):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
     Among the horizontal levels at least `below_m` below the sensor, that is the one seen nearest
@@ -194,7 +196,11 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     hist, edges = np.histogram(z_sel, bins=bins)
     smooth = geo.smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
-    is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
+    # a level robot on a landing may see it and the treads below as strips by their edges, each a
+    # twentieth of the floor below or less (URG 5106: 48 returns facing up on the landing, 393 on the
+    # first tread, 9587 on the floor); a pitched robot sees the treads under it so, and they are no floor
+    share = PITCHED_FLOOR_PEAK_SHARE if pitched else FLOOR_PEAK_SHARE
+    is_peak &= smooth >= max(fc.min_points, share * smooth.max())
     radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
     level, best_reach, best_count = None, np.inf, 0
     for peak in np.nonzero(is_peak)[0]:

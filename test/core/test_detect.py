@@ -393,6 +393,21 @@ def test_floor_is_the_level_with_far_more_returns_among_the_nearest():
     _check(stair, frame.truth, steps_slack=0)
 
 
+# URG 5106 (seed set 5000): from the top landing the tilting laser sees the first treads as strips
+# by their nosings, each with a twentieth of the floor below's returns or less; that floor, 0.86 m down,
+# was taken, and no flight was fitted on it. The nearest level is taken now. It is the first tread:
+# the landing's strip, 48 returns facing up, makes no level of its own
+def test_flight_top_seen_as_strips_gives_the_floor():
+    seed = 5106
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
+    result = detect(frame.points, Config(seed=seed))
+    up, truth = np.asarray(frame.truth.up), frame.truth
+    assert abs(np.median(result.floor.points @ up) + truth.floor_plane[3]) <= truth.rise_m + 0.02
+    stair = _best(result)
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, stair.steps
+    _check(stair, truth, steps_slack=0)
+
+
 # HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
 # 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
 # on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
