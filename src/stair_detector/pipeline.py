@@ -764,6 +764,19 @@ def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> t
 PITCHED_DEG = 8.0
 
 
+NOSING_SHIFT_FACTOR = 1.5  # a nosing measured off by up to this many max_run_deviation_m...
+
+
+def _one_nosing_off(runs: list, i: int, t: float, max_deviation_m: float) -> bool:
+    """Whether run i is off the lattice's run t only because a nosing it shares with a neighbour
+    was measured off: that shortens one run and lengthens the other by as much (a far tread's
+    dozen returns put its front edge 8 cm off, URG 8096). A flight that ends (a landing, a wall,
+    the field of view) changes one run alone."""
+    limit = NOSING_SHIFT_FACTOR * max_deviation_m
+    return any(0 <= j < len(runs) and abs(runs[i] + runs[j] - 2.0 * t) <= max_deviation_m
+               and abs(runs[i] - t) <= limit and abs(runs[j] - t) <= limit for j in (i - 1, i + 1))
+
+
 def _is_pitched(R: np.ndarray) -> bool:
     """Whether up (row 2 of the cloud-to-gravity rotation R) is PITCHED_DEG or more off the cloud's z axis."""
     return bool(R[2, 2] <= np.cos(np.radians(PITCHED_DEG)))
@@ -930,7 +943,8 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     for i, run in enumerate(runs):
         if i + 1 >= n_ok:
             break
-        if abs(run - t) > cfg.max_run_deviation_m:
+        if abs(run - t) > cfg.max_run_deviation_m and not _one_nosing_off(runs[:n_ok - 1], i, t,
+                                                                          cfg.max_run_deviation_m):
             n_ok = i + 1
             break
     if n_ok < cfg.min_steps:

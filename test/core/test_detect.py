@@ -408,6 +408,18 @@ def test_flight_top_seen_as_strips_gives_the_floor():
     _check(stair, truth, steps_slack=0)
 
 
+# URG 8096 (seed set 8000): 13 steps down; the eleventh tread, 4.3 m away, holds a dozen returns
+# and its front edge came out 8 cm short, so one run read 0.258 and the next 0.405 for 0.343: the
+# flight was cut there to 11 steps. One nosing off shortens one run and lengthens the next alike
+def test_one_nosing_measured_off_does_not_end_the_flight():
+    seed = 8096
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "down" and stair.steps == frame.truth.steps_visible == 13, stair.steps
+    _check(stair, frame.truth, steps_slack=0)
+    assert sum(stair.step_runs_m) / len(stair.step_runs_m) == pytest.approx(stair.run_m)
+
+
 # HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
 # 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
 # on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
