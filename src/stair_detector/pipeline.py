@@ -785,7 +785,9 @@ def _is_pitched(R: np.ndarray) -> bool:
 def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     """Whether the level a pitched robot took for the floor is a tread ahead of it, standing on a
     riser hidden under the sensor: the level shows as one tread strip beside the flight, its front
-    edge at nosing 0 (a) ahead of the sensor (at s = 0)."""
+    edge at nosing 0 (a) ahead of the sensor (at s = 0), or up to half a run behind it: a pitched
+    tilting laser sees that tread from above, all but its front part (URG 11047: from 12 cm
+    behind nosing 0, a run of 27 cm)."""
     if a <= 0.0 or len(lat_steps) < 10:
         return False
     lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
@@ -794,7 +796,11 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
-    return is_strip(s[level], t) and abs(float(np.percentile(s[level], 2)) - a) <= 0.25 * t
+    front_edge = float(np.percentile(s[level], 2))
+    return is_strip(s[level], t) and -TREAD_EDGE_AHEAD * t <= front_edge - a <= TREAD_EDGE_BEHIND * t
+
+
+TREAD_EDGE_AHEAD, TREAD_EDGE_BEHIND = 0.25, 0.5  # how far, in runs, a tread's seen front edge lies from its nosing
 
 
 def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: float = 0.6) -> tuple:

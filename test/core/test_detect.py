@@ -420,6 +420,17 @@ def test_one_nosing_measured_off_does_not_end_the_flight():
     assert sum(stair.step_runs_m) / len(stair.step_runs_m) == pytest.approx(stair.run_m)
 
 
+# URG 11047 (seed set 11000): pitched on the flight, the robot takes the tread ahead for its floor;
+# the tilting laser sees that tread from 12 cm behind its nosing on (a run of 27 cm), and the step
+# up onto it went uncounted: 5 steps of 6. Eleven pitched URG clouds of sets 4000 to 13000 had it
+@pytest.mark.parametrize("seed", [11047, 9117])
+def test_pitched_robot_counts_the_step_onto_the_tread_it_takes_for_the_floor(seed):
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "up" and stair.steps == frame.truth.steps_visible, stair.steps
+    _check(stair, frame.truth, steps_slack=0)
+
+
 # HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
 # 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
 # on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
