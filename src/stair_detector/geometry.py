@@ -14,7 +14,7 @@ import open3d as o3d
 def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
     r2 = np.einsum("ij,ij->i", points, points)
     keep = (r2 >= min_range_m ** 2) & (r2 <= max_range_m ** 2)
-    return points if keep.all() else points[keep]
+    return points if keep.all() else take_rows(points, keep)
 
 
 # OpenBLAS spreads a product over every core from 9216 multiply-adds (gemv) or 262144 (gemm) on;
@@ -43,6 +43,13 @@ def wide_rows(rows: np.ndarray) -> np.ndarray:
     wide = np.empty((len(rows), rows.shape[1] + 1))[:, :rows.shape[1]]
     wide[:] = rows
     return wide
+
+
+def take_rows(rows: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """rows[which] for contiguous (N, K) rows and an index array or a mask, the same values: np.take
+    copies each row as one block, where indexing copies value by value, five times slower for ten
+    thousand rows of three (on a view of some columns take is no faster: gather the whole rows)."""
+    return rows.take(np.flatnonzero(which) if which.dtype == bool else which, axis=0)
 
 
 def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
@@ -157,7 +164,7 @@ def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> n
     cell_normals = np.asarray(pcd.normals)
     flip = np.einsum("ij,ij->i", cell_normals, centres) > 0
     cell_normals[flip] *= -1.0
-    return cell_normals[ids]
+    return take_rows(cell_normals, ids)
 
 
 def unit(v) -> np.ndarray:
@@ -210,7 +217,7 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     if len(normals) == 0:
         return []
     if len(normals) > sample:
-        normals = normals[rng.choice(len(normals), sample, replace=False)]
+        normals = take_rows(normals, rng.choice(len(normals), sample, replace=False))
     cos_cone = np.cos(np.radians(cone_deg))
     support = np.zeros(len(_HEMISPHERE), np.int64)
     for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
@@ -227,7 +234,7 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         axis = _HEMISPHERE[idx]
         if any(abs(axis @ c.axis) > np.cos(np.radians(30)) for c in chosen):
             continue
-        members = normals[np.abs(rows_times(normals, axis)) > cos_cone]
+        members = take_rows(normals, np.abs(rows_times(normals, axis)) > cos_cone)
         signed = members * np.sign(rows_times(members, axis))[:, None]
         chosen.append(AxisCandidate(unit(signed.mean(axis=0)), int(support[idx])))
     return chosen
@@ -253,13 +260,13 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
-    sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
+    sample = points if len(points) <= 10000 else take_rows(points, rng.choice(len(points), 10000, replace=False))
     # each wall is sharp along its own normal, whatever the up: judged without them
     off_walls = np.ones(len(sample), bool)
     for normal, offset in walls:
         off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
-        sample = sample[off_walls]
+        sample = take_rows(sample, off_walls)
     sample = wide_rows(sample)  # multiplied by every candidate up
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
@@ -281,7 +288,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
     members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
-    heights = rows_times(points[members], axis)
+    heights = rows_times(take_rows(points, members), axis)
     return axis if np.median(heights) < 0 else -axis
 
 
@@ -384,7 +391,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     rest, rest_n = points, normals
     if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
         pick = np.random.default_rng(seed).choice(len(rest), 4000, replace=False)
-        rest, rest_n = rest[pick], rest_n[pick]
+        rest, rest_n = take_rows(rest, pick), take_rows(rest_n, pick)
     total = len(rest)
     sample = rest
     scores, agreements, thickness = [], [], []
@@ -399,13 +406,13 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if len(inliers) < 0.02 * total:
             break
         if abs(normal[2]) >= cos_tilt:
-            on_plane = rest[inliers]
+            on_plane = take_rows(rest, inliers)
             lsq, lsq_d = fit_plane_lsq(on_plane)
             level = lsq if lsq[2] > 0 else -lsq
             thickness.append(float(np.sqrt(np.mean((rows_times(on_plane, lsq) + lsq_d) ** 2))))
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
-            agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
+            agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
             agreements.append(agree)
             levels.append(level)
@@ -413,7 +420,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
-        rest, rest_n = rest[keep], rest_n[keep]
+        rest, rest_n = take_rows(rest, keep), take_rows(rest_n, keep)
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
@@ -487,7 +494,7 @@ def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndar
         facing = np.abs(rows_times(normals, axis)) > np.cos(np.radians(TREAD_FACING_DEG))
         if facing.sum() < MIN_PIECE_POINTS:
             break
-        pts = points[facing]
+        pts = take_rows(points, facing)
         labels = np.asarray(to_o3d(pts).cluster_dbscan(eps=PIECE_GAP_M, min_points=5, print_progress=False))
         # each piece's points in their order in the cloud, grouped by one sort instead of a mask each
         order = np.argsort(labels, kind="stable")
@@ -529,8 +536,8 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     if n < 3:
         return None
     trials = _open3d_triples(n, iterations, seed)
-    p0 = points[trials[:, 0]]
-    normals = np.cross(points[trials[:, 1]] - p0, points[trials[:, 2]] - p0)
+    p0 = take_rows(points, trials[:, 0])
+    normals = np.cross(take_rows(points, trials[:, 1]) - p0, take_rows(points, trials[:, 2]) - p0)
     x, y, z = normals.T
     length = np.sqrt((x * x + y * y) + z * z)
     spans = length > 0  # three collinear points span no plane
@@ -547,7 +554,7 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     inside = dist < distance_m
     rms = np.sqrt(np.cumsum(np.where(inside, dist * dist, 0.0), axis=1)[:, -1] / support[tied])
     inliers = np.nonzero(inside[np.argmin(rms)])[0]
-    model = _plane_from_points(points[inliers])
+    model = _plane_from_points(take_rows(points, inliers))
     norm = np.linalg.norm(model[:3])
     if norm == 0 or len(inliers) < 3:
         return None

@@ -97,7 +97,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
         floor_h = float(np.median(g_pts[on_floor, 2]))
         n_c = R.T @ normal_g
-        floor_result = Floor(plane=(*n_c, d_g), points=pts[on_floor])
+        floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
 
     flights = []
     if floor_h is not None:
@@ -140,7 +140,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: fl
     parts = []
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
-        q = g_pts[rows[near_levels[np.abs(z_near - level) < 0.02]]]  # rows by index: faster than by mask
+        q = geo.take_rows(g_pts, rows[near_levels[np.abs(z_near - level) < 0.02]])  # by index: faster than by mask
         if len(q) < 30 or np.ptp(q[:, 0]) + np.ptp(q[:, 1]) <= 1.0:
             continue
         centred = q - geo.column_means(q)
@@ -213,7 +213,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         return None
     if len(cand) > 4000:  # a sample pins a plane as well as the whole floor, at a fraction of the cost
         cand = np.sort(np.random.default_rng(config.seed).choice(cand, 4000, replace=False))
-    fit = geo.ransac_plane(g_pts[cand], fc.ransac_distance_m, fc.ransac_iterations, config.seed)
+    fit = geo.ransac_plane(geo.take_rows(g_pts, cand), fc.ransac_distance_m, fc.ransac_iterations, config.seed)
     if fit is None:
         return None
     normal, d, inl = fit
@@ -221,7 +221,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         normal, d = -normal, -d
     if normal[2] >= np.cos(np.radians(MAX_FLOOR_TILT_DEG)):
         # least-squares polish on the inliers: RANSAC's normal is only as good as its three samples
-        normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
+        normal, d = geo.fit_plane_lsq(geo.take_rows(g_pts, cand[inl]))
         if normal[2] < 0:
             normal, d = -normal, -d
     else:
@@ -246,8 +246,8 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand."""
     seeds = []
     sin_v = np.sin(np.radians(cfg.vertical_tolerance_deg))
-    p = g_pts[candidates]
-    n = g_nrm[candidates]
+    p = geo.take_rows(g_pts, candidates)
+    n = geo.take_rows(g_nrm, candidates)
     vertical = np.abs(n[:, 2]) < sin_v
     # risers face the sensor: the flight climbs away from their normal
     if vertical.sum() >= 20:
@@ -276,7 +276,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)), (False, below)):
         if region.sum() < 30:
             continue
-        in_region = p[region]
+        in_region = geo.take_rows(p, region)
         for members in _clusters_2d(in_region[:, :2], eps_m=0.3):
             q = in_region[members, :2]
             hq = in_region[members, 2] - floor_h
@@ -370,8 +370,9 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     lat_dir = np.array([-d[1], d[0]])
     out = []
     for g in groups:
-        lat = geo.rows_times(xy[g], lat_dir)
-        s = geo.rows_times(xy[g], d)
+        members = geo.take_rows(xy, g)
+        lat = geo.rows_times(members, lat_dir)
+        s = geo.rows_times(members, d)
         out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max())), len(g)))
     return out
 
@@ -386,7 +387,8 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     if len(candidates) < cfg.min_step_points * cfg.min_steps:
         timer.lap("seeds")
         return []  # nothing stands off the floor
-    tall = _tall_structures(g_pts[candidates])
+    candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
+    tall = _tall_structures(candidate_pts)
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
@@ -394,13 +396,12 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    overhung[in_tall_cells[_lowest_short_columns(g_pts[in_tall_cells])]] = True
+    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells))]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
     fits = []
     confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
-    candidate_pts = g_pts[candidates]  # gathered once for every seed's box
     for d, lat_box, s_box in seeds:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
         if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
@@ -600,11 +601,11 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
     sel = np.flatnonzero(sel)
-    idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
+    idx, p = idx[sel], geo.take_rows(p, sel)  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
-    n = g_nrm[idx]
+    n = geo.take_rows(g_nrm, idx)
     across = np.flatnonzero(~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5)))
-    idx, p = idx[across], p[across]
+    idx, p = idx[across], geo.take_rows(p, across)
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
     h = p[:, 2] - floor_h
@@ -804,7 +805,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
-    p = g_pts[idx]
+    p = geo.take_rows(g_pts, idx)
     s = geo.rows_times(p[:, :2], d)
     h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
@@ -1048,7 +1049,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         railing_left=False, railing_right=False, railing_height_m=None, plane=tuple(float(c) for c in plane),
         climb_direction=tuple(float(c) for c in climb_c), confidence=confidence,
         nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
-        points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
+        points=(R.T @ geo.take_rows(g_pts, idx[members]).T).T, step_index=step_of_point[members],
     )
     score = float(confidence * (len(steps) * 1000 + members.sum()))
     return score, stair, idx[members], frame
