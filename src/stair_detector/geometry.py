@@ -163,7 +163,8 @@ def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> n
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
     cell_normals = np.asarray(pcd.normals)
     flip = np.einsum("ij,ij->i", cell_normals, centres) > 0
-    cell_normals[flip] *= -1.0
+    # turned by a factor a row: a masked product gathers and scatters the rows, three times slower
+    cell_normals *= np.where(flip, -1.0, 1.0)[:, None]
     return take_rows(cell_normals, ids)
 
 

@@ -95,7 +95,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         normal_g, d_g, on_floor = floor
         # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
         # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
-        floor_h = float(np.median(g_pts[on_floor, 2]))
+        floor_h = float(np.median(g_pts[:, 2][on_floor]))  # the column, then its rows: twice as fast as both at once
         n_c = R.T @ normal_g
         floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
 
@@ -119,7 +119,7 @@ LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest e
 def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor among the `rows` of g_pts, in the
     gravity frame, or None."""
-    z = g_pts[rows, 2]
+    z = g_pts[:, 2][rows]  # the column, then its rows: twice as fast as both at once
     below = z[z < -0.1]
     if len(below) < 100:
         return None
@@ -193,7 +193,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     smooth = geo.smooth3(hist, 0.5)
     is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     is_peak &= smooth >= max(fc.min_points, 0.05 * smooth.max())
-    radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
+    radial = np.hypot(g_pts[:, 0][sel], g_pts[:, 1][sel])  # (each column, then its rows: faster)
     level, best_reach = None, np.inf
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
@@ -251,7 +251,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     vertical = np.abs(n[:, 2]) < sin_v
     # risers face the sensor: the flight climbs away from their normal
     if vertical.sum() >= 20:
-        climb = -n[vertical, :2]
+        climb = -geo.take_rows(n, vertical)[:, :2]
         climb /= np.linalg.norm(climb, axis=1, keepdims=True)
         az = np.degrees(np.arctan2(climb[:, 1], climb[:, 0]))
         hist, edges = np.histogram(az, bins=180, range=(-180, 180))
@@ -502,7 +502,7 @@ def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
     hist, edges = np.histogram(z_above, bins=bins)
     for peak in np.nonzero(hist > max(min_fraction * len(z_above), 50))[0]:
         level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
-        xy = g_pts[np.flatnonzero(level), :2]
+        xy = geo.take_rows(g_pts, level)[:, :2]
         if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0 and _area_coverage(xy) > 0.3:
             mask |= level
     return mask
@@ -541,7 +541,7 @@ def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     z_rel = p[:, 2] - p[:, 2].min()
     # by cell, then by height: one sort on a packed key, several times faster than np.lexsort
     order = np.argsort(inverse * (float(z_rel.max()) + 1.0) + z_rel)
-    z, cell = p[order, 2], inverse[order]
+    z, cell = p[:, 2][order], inverse[order]  # (the column, then its rows: faster)
     new_column = np.ones(len(z), bool)
     new_column[1:] = (cell[1:] != cell[:-1]) | (np.diff(z) > max_gap_m)
     starts = np.flatnonzero(new_column)
