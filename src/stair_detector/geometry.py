@@ -311,11 +311,7 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = _BAND_BIN
 
 
 def _sharpness_of(z: np.ndarray, bin_m: float = _BAND_BIN_M, window: int = _BAND_WINDOW) -> float:
-    return _sharpness_of_bins(((z - z.min()) / bin_m).astype(np.int64), window)
-
-
-def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
-    counts = np.bincount(bins)
+    counts = np.bincount(((z - z.min()) / bin_m).astype(np.int64))
     # "valid" over a histogram padded with zeros: "same" would return the window's length for
     # short ones (padded by hand: np.pad costs more than the rest)
     padded = np.zeros(len(counts) + 2 * (window // 2))
@@ -324,7 +320,7 @@ def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
     # np.convolve's own correlation with the reversed kernel, the same one: np.convolve's
     # checks and its kernel's making cost more than the running mean of a few hundred bins
     mean = np.correlate(padded, _running_mean_kernel(window), mode="valid")
-    return float(np.abs(hist - mean).sum() / len(bins))
+    return float(np.abs(hist - mean).sum() / len(z))
 
 
 @functools.lru_cache(maxsize=None)
@@ -348,33 +344,24 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     across = np.cross(axis, base)
     z_base, z_across = rows_times(points, base), rows_times(points, across)
 
-    def pair_scores(degs):
-        # the heights under a few angles at a time, as one table each way
-        scores = []
-        for start in range(0, len(degs), _ANGLES_PER_TABLE):
-            # cos and sin of one angle at a time, as scalars: the values the search always took
-            ang = [np.radians(deg) for deg in degs[start:start + _ANGLES_PER_TABLE]]
-            c, s = (np.array([[f(a)] for a in ang]) for f in (np.cos, np.sin))
-            pair = (c * z_base + s * z_across, c * z_across - s * z_base)
-            bins = [((z - z.min(axis=1, keepdims=True)) / _BAND_BIN_M).astype(np.int64) for z in pair]
-            scores.extend(_sharpness_of_bins(first, _BAND_WINDOW) + _sharpness_of_bins(second, _BAND_WINDOW)
-                          for first, second in zip(*bins))
-        return scores
+    def pair_score(deg):
+        # cos and sin of the angle as scalars: the values the search always took. The heights one
+        # angle at a time: products broadcast over a table of several angles are slower
+        ang = np.radians(deg)
+        c, s = np.cos(ang), np.sin(ang)
+        return _sharpness_of(c * z_base + s * z_across) + _sharpness_of(c * z_across - s * z_base)
 
     best_deg, best = 0.0, -np.inf
     for step_deg, centre, span in ((2.0, 45.0, 45.0), (0.2, None, 2.0)):
         centre = best_deg if centre is None else centre
-        degs = np.arange(centre - span, centre + span + 1e-9, step_deg)
-        for deg, score in zip(degs, pair_scores(degs)):
+        for deg in np.arange(centre - span, centre + span + 1e-9, step_deg):
+            score = pair_score(deg)
             if score > best:
                 best_deg, best = float(deg), score
     ang = np.radians(best_deg)
     first = np.cos(ang) * base + np.sin(ang) * across
     second = np.cos(ang) * across - np.sin(ang) * base
     return max((first, -first, second, -second), key=lambda v: v[2])
-
-
-_ANGLES_PER_TABLE = 8  # (8, 10,000) tables of heights stay in the cache
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
