@@ -576,8 +576,11 @@ def _supports(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, 
         block = slice(i, i + rows)
         dist = np.matmul(planes[block], homogeneous, out=table[:len(planes[block])])
         np.abs(dist, out=dist)
-        # counted row by row: count_nonzero along an axis casts and sums, several times slower
-        support[block] = [np.count_nonzero(row) for row in dist < surely_in]
+        # counted as bytes summed into 16 bits when every count fits, twice as fast as a count_nonzero
+        # a row (count_nonzero along an axis casts and sums, several times slower)
+        inside = dist < surely_in
+        support[block] = (np.add.reduce(inside.view(np.uint8), axis=1, dtype=np.uint16) if n < 2**16
+                          else [np.count_nonzero(row) for row in inside])
         if np.count_nonzero(dist < maybe_in) != support[block].sum():
             exact = _plane_distances(columns, a[block], b[block], c[block], d[block], np.empty((2, len(dist), n)))
             support[block] = [np.count_nonzero(row) for row in exact < distance_m]
