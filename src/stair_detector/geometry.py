@@ -14,7 +14,7 @@ import open3d as o3d
 def crop_range(points: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
     r2 = np.einsum("ij,ij->i", points, points)
     keep = (r2 >= min_range_m ** 2) & (r2 <= max_range_m ** 2)
-    return points if keep.all() else points[keep]
+    return points if keep.all() else take_rows(points, keep)
 
 
 # OpenBLAS spreads a product over every core from 9216 multiply-adds (gemv) or 262144 (gemm) on;
@@ -43,6 +43,13 @@ def wide_rows(rows: np.ndarray) -> np.ndarray:
     wide = np.empty((len(rows), rows.shape[1] + 1))[:, :rows.shape[1]]
     wide[:] = rows
     return wide
+
+
+def take_rows(rows: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """rows[which] for contiguous (N, K) rows and an index array or a mask, the same values: np.take
+    copies each row as one block, where indexing copies value by value, five times slower for ten
+    thousand rows of three (on a view of some columns take is no faster: gather the whole rows)."""
+    return rows.take(np.flatnonzero(which) if which.dtype == bool else which, axis=0)
 
 
 def run_percentiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray, q: float) -> np.ndarray:
@@ -156,8 +163,9 @@ def normals_toward_sensor(points: np.ndarray, radius_m: float, max_nn: int) -> n
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
     cell_normals = np.asarray(pcd.normals)
     flip = np.einsum("ij,ij->i", cell_normals, centres) > 0
-    cell_normals[flip] *= -1.0
-    return cell_normals[ids]
+    # turned by a factor a row: a masked product gathers and scatters the rows, three times slower
+    cell_normals *= np.where(flip, -1.0, 1.0)[:, None]
+    return take_rows(cell_normals, ids)
 
 
 def unit(v) -> np.ndarray:
@@ -210,7 +218,7 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
     if len(normals) == 0:
         return []
     if len(normals) > sample:
-        normals = normals[rng.choice(len(normals), sample, replace=False)]
+        normals = take_rows(normals, rng.choice(len(normals), sample, replace=False))
     cos_cone = np.cos(np.radians(cone_deg))
     support = np.zeros(len(_HEMISPHERE), np.int64)
     for start in range(0, len(normals), 64):  # (64, D) blocks: in the cache, and on one BLAS thread
@@ -227,7 +235,7 @@ def dominant_axes(normals: np.ndarray, rng: np.random.Generator, cone_deg: float
         axis = _HEMISPHERE[idx]
         if any(abs(axis @ c.axis) > np.cos(np.radians(30)) for c in chosen):
             continue
-        members = normals[np.abs(rows_times(normals, axis)) > cos_cone]
+        members = take_rows(normals, np.abs(rows_times(normals, axis)) > cos_cone)
         signed = members * np.sign(rows_times(members, axis))[:, None]
         chosen.append(AxisCandidate(unit(signed.mean(axis=0)), int(support[idx])))
     return chosen
@@ -253,13 +261,13 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
-    sample = points if len(points) <= 10000 else points[rng.choice(len(points), 10000, replace=False)]
+    sample = points if len(points) <= 10000 else take_rows(points, rng.choice(len(points), 10000, replace=False))
     # each wall is sharp along its own normal, whatever the up: judged without them
     off_walls = np.ones(len(sample), bool)
     for normal, offset in walls:
         off_walls &= np.abs(rows_times(sample, normal) + offset) > 0.05
     if off_walls.sum() >= 100:
-        sample = sample[off_walls]
+        sample = take_rows(sample, off_walls)
     sample = wide_rows(sample)  # multiplied by every candidate up
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
@@ -281,7 +289,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         return max(in_cone, key=lambda axis: axis[2])
     axis = candidates[0].axis
     members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
-    heights = rows_times(points[members], axis)
+    heights = rows_times(take_rows(points, members), axis)
     return axis if np.median(heights) < 0 else -axis
 
 
@@ -303,11 +311,7 @@ def level_sharpness(points: np.ndarray, up: np.ndarray, bin_m: float = _BAND_BIN
 
 
 def _sharpness_of(z: np.ndarray, bin_m: float = _BAND_BIN_M, window: int = _BAND_WINDOW) -> float:
-    return _sharpness_of_bins(((z - z.min()) / bin_m).astype(np.int64), window)
-
-
-def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
-    counts = np.bincount(bins)
+    counts = np.bincount(((z - z.min()) / bin_m).astype(np.int64))
     # "valid" over a histogram padded with zeros: "same" would return the window's length for
     # short ones (padded by hand: np.pad costs more than the rest)
     padded = np.zeros(len(counts) + 2 * (window // 2))
@@ -316,7 +320,7 @@ def _sharpness_of_bins(bins: np.ndarray, window: int) -> float:
     # np.convolve's own correlation with the reversed kernel, the same one: np.convolve's
     # checks and its kernel's making cost more than the running mean of a few hundred bins
     mean = np.correlate(padded, _running_mean_kernel(window), mode="valid")
-    return float(np.abs(hist - mean).sum() / len(bins))
+    return float(np.abs(hist - mean).sum() / len(z))
 
 
 @functools.lru_cache(maxsize=None)
@@ -340,33 +344,24 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
     across = np.cross(axis, base)
     z_base, z_across = rows_times(points, base), rows_times(points, across)
 
-    def pair_scores(degs):
-        # the heights under a few angles at a time, as one table each way
-        scores = []
-        for start in range(0, len(degs), _ANGLES_PER_TABLE):
-            # cos and sin of one angle at a time, as scalars: the values the search always took
-            ang = [np.radians(deg) for deg in degs[start:start + _ANGLES_PER_TABLE]]
-            c, s = (np.array([[f(a)] for a in ang]) for f in (np.cos, np.sin))
-            pair = (c * z_base + s * z_across, c * z_across - s * z_base)
-            bins = [((z - z.min(axis=1, keepdims=True)) / _BAND_BIN_M).astype(np.int64) for z in pair]
-            scores.extend(_sharpness_of_bins(first, _BAND_WINDOW) + _sharpness_of_bins(second, _BAND_WINDOW)
-                          for first, second in zip(*bins))
-        return scores
+    def pair_score(deg):
+        # cos and sin of the angle as scalars: the values the search always took. The heights one
+        # angle at a time: products broadcast over a table of several angles are slower
+        ang = np.radians(deg)
+        c, s = np.cos(ang), np.sin(ang)
+        return _sharpness_of(c * z_base + s * z_across) + _sharpness_of(c * z_across - s * z_base)
 
     best_deg, best = 0.0, -np.inf
     for step_deg, centre, span in ((2.0, 45.0, 45.0), (0.2, None, 2.0)):
         centre = best_deg if centre is None else centre
-        degs = np.arange(centre - span, centre + span + 1e-9, step_deg)
-        for deg, score in zip(degs, pair_scores(degs)):
+        for deg in np.arange(centre - span, centre + span + 1e-9, step_deg):
+            score = pair_score(deg)
             if score > best:
                 best_deg, best = float(deg), score
     ang = np.radians(best_deg)
     first = np.cos(ang) * base + np.sin(ang) * across
     second = np.cos(ang) * across - np.sin(ang) * base
     return max((first, -first, second, -second), key=lambda v: v[2])
-
-
-_ANGLES_PER_TABLE = 8  # (8, 10,000) tables of heights stay in the cache
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
@@ -384,7 +379,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     rest, rest_n = points, normals
     if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
         pick = np.random.default_rng(seed).choice(len(rest), 4000, replace=False)
-        rest, rest_n = rest[pick], rest_n[pick]
+        rest, rest_n = take_rows(rest, pick), take_rows(rest_n, pick)
     total = len(rest)
     sample = rest
     scores, agreements, thickness = [], [], []
@@ -399,13 +394,13 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if len(inliers) < 0.02 * total:
             break
         if abs(normal[2]) >= cos_tilt:
-            on_plane = rest[inliers]
+            on_plane = take_rows(rest, inliers)
             lsq, lsq_d = fit_plane_lsq(on_plane)
             level = lsq if lsq[2] > 0 else -lsq
             thickness.append(float(np.sqrt(np.mean((rows_times(on_plane, lsq) + lsq_d) ** 2))))
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
-            agree = float(np.mean(np.abs(rows_times(rest_n[inliers], normal)) > np.cos(np.radians(10))))
+            agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
             scores.append(len(inliers) * (0.2 + agree))
             agreements.append(agree)
             levels.append(level)
@@ -413,7 +408,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
         keep = np.ones(len(rest), bool)
         keep[inliers] = False
-        rest, rest_n = rest[keep], rest_n[keep]
+        rest, rest_n = take_rows(rest, keep), take_rows(rest_n, keep)
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
@@ -487,7 +482,7 @@ def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndar
         facing = np.abs(rows_times(normals, axis)) > np.cos(np.radians(TREAD_FACING_DEG))
         if facing.sum() < MIN_PIECE_POINTS:
             break
-        pts = points[facing]
+        pts = take_rows(points, facing)
         labels = np.asarray(to_o3d(pts).cluster_dbscan(eps=PIECE_GAP_M, min_points=5, print_progress=False))
         # each piece's points in their order in the cloud, grouped by one sort instead of a mask each
         order = np.argsort(labels, kind="stable")
@@ -529,8 +524,8 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     if n < 3:
         return None
     trials = _open3d_triples(n, iterations, seed)
-    p0 = points[trials[:, 0]]
-    normals = np.cross(points[trials[:, 1]] - p0, points[trials[:, 2]] - p0)
+    p0 = take_rows(points, trials[:, 0])
+    normals = np.cross(take_rows(points, trials[:, 1]) - p0, take_rows(points, trials[:, 2]) - p0)
     x, y, z = normals.T
     length = np.sqrt((x * x + y * y) + z * z)
     spans = length > 0  # three collinear points span no plane
@@ -547,7 +542,7 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, seed: i
     inside = dist < distance_m
     rms = np.sqrt(np.cumsum(np.where(inside, dist * dist, 0.0), axis=1)[:, -1] / support[tied])
     inliers = np.nonzero(inside[np.argmin(rms)])[0]
-    model = _plane_from_points(points[inliers])
+    model = _plane_from_points(take_rows(points, inliers))
     norm = np.linalg.norm(model[:3])
     if norm == 0 or len(inliers) < 3:
         return None
@@ -581,8 +576,11 @@ def _supports(columns: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, 
         block = slice(i, i + rows)
         dist = np.matmul(planes[block], homogeneous, out=table[:len(planes[block])])
         np.abs(dist, out=dist)
-        # counted row by row: count_nonzero along an axis casts and sums, several times slower
-        support[block] = [np.count_nonzero(row) for row in dist < surely_in]
+        # counted as bytes summed into 16 bits when every count fits, twice as fast as a count_nonzero
+        # a row (count_nonzero along an axis casts and sums, several times slower)
+        inside = dist < surely_in
+        support[block] = (np.add.reduce(inside.view(np.uint8), axis=1, dtype=np.uint16) if n < 2**16
+                          else [np.count_nonzero(row) for row in inside])
         if np.count_nonzero(dist < maybe_in) != support[block].sum():
             exact = _plane_distances(columns, a[block], b[block], c[block], d[block], np.empty((2, len(dist), n)))
             support[block] = [np.count_nonzero(row) for row in exact < distance_m]

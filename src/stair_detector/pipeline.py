@@ -96,9 +96,9 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         normal_g, d_g, on_floor = floor
         # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
         # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
-        floor_h = float(np.median(g_pts[on_floor, 2]))
+        floor_h = float(np.median(g_pts[:, 2][on_floor]))  # the column, then its rows: twice as fast as both at once
         n_c = R.T @ normal_g
-        floor_result = Floor(plane=(*n_c, d_g), points=pts[on_floor])
+        floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
 
     flights = []
     if floor_h is not None:
@@ -120,7 +120,7 @@ LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest e
 def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: float = 3.0, max_levels: int = 8):
     """Common normal of the horizontal levels below the sensor among the `rows` of g_pts, in the
     gravity frame, or None."""
-    z = g_pts[rows, 2]
+    z = g_pts[:, 2][rows]  # the column, then its rows: twice as fast as both at once
     below = z[z < -0.1]
     if len(below) < 100:
         return None
@@ -141,7 +141,7 @@ def _refine_up_on_levels(g_pts: np.ndarray, rows: np.ndarray, max_change_deg: fl
     parts = []
     for i in chosen:
         level = lo + (i + 0.5) * 0.01
-        q = g_pts[rows[near_levels[np.abs(z_near - level) < 0.02]]]  # rows by index: faster than by mask
+        q = geo.take_rows(g_pts, rows[near_levels[np.abs(z_near - level) < 0.02]])  # by index: faster than by mask
         if len(q) < 30 or np.ptp(q[:, 0]) + np.ptp(q[:, 1]) <= 1.0:
             continue
         centred = q - geo.column_means(q)
@@ -201,7 +201,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     # first tread, 9587 on the floor); a pitched robot sees the treads under it so, and they are no floor
     share = PITCHED_FLOOR_PEAK_SHARE if pitched else FLOOR_PEAK_SHARE
     is_peak &= smooth >= max(fc.min_points, share * smooth.max())
-    radial = np.hypot(g_pts[sel, 0], g_pts[sel, 1])
+    radial = np.hypot(g_pts[:, 0][sel], g_pts[:, 1][sel])  # (each column, then its rows: faster)
     level, best_reach, best_count = None, np.inf, 0
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
@@ -226,7 +226,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         return None
     if len(cand) > 4000:  # a sample pins a plane as well as the whole floor, at a fraction of the cost
         cand = np.sort(np.random.default_rng(config.seed).choice(cand, 4000, replace=False))
-    fit = geo.ransac_plane(g_pts[cand], fc.ransac_distance_m, fc.ransac_iterations, config.seed)
+    fit = geo.ransac_plane(geo.take_rows(g_pts, cand), fc.ransac_distance_m, fc.ransac_iterations, config.seed)
     if fit is None:
         return None
     normal, d, inl = fit
@@ -234,7 +234,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         normal, d = -normal, -d
     if normal[2] >= np.cos(np.radians(MAX_FLOOR_TILT_DEG)):
         # least-squares polish on the inliers: RANSAC's normal is only as good as its three samples
-        normal, d = geo.fit_plane_lsq(g_pts[cand[inl]])
+        normal, d = geo.fit_plane_lsq(geo.take_rows(g_pts, cand[inl]))
         if normal[2] < 0:
             normal, d = -normal, -d
     else:
@@ -259,12 +259,12 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand."""
     seeds = []
     sin_v = np.sin(np.radians(cfg.vertical_tolerance_deg))
-    p = g_pts[candidates]
-    n = g_nrm[candidates]
+    p = geo.take_rows(g_pts, candidates)
+    n = geo.take_rows(g_nrm, candidates)
     vertical = np.abs(n[:, 2]) < sin_v
     # risers face the sensor: the flight climbs away from their normal
     if vertical.sum() >= 20:
-        climb = -n[vertical, :2]
+        climb = -geo.take_rows(n, vertical)[:, :2]
         climb /= np.linalg.norm(climb, axis=1, keepdims=True)
         az = np.degrees(np.arctan2(climb[:, 1], climb[:, 0]))
         hist, edges = np.histogram(az, bins=180, range=(-180, 180))
@@ -289,7 +289,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
     for ascending, region in ((True, (p[:, 2] > floor_h + 0.05) & (p[:, 2] < 0.0)), (False, below)):
         if region.sum() < 30:
             continue
-        in_region = p[region]
+        in_region = geo.take_rows(p, region)
         for members in _clusters_2d(in_region[:, :2], eps_m=0.3):
             q = in_region[members, :2]
             hq = in_region[members, 2] - floor_h
@@ -383,8 +383,9 @@ def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
     lat_dir = np.array([-d[1], d[0]])
     out = []
     for g in groups:
-        lat = geo.rows_times(xy[g], lat_dir)
-        s = geo.rows_times(xy[g], d)
+        members = geo.take_rows(xy, g)
+        lat = geo.rows_times(members, lat_dir)
+        s = geo.rows_times(members, d)
         out.append(((float(lat.min()), float(lat.max())), (float(s.min()), float(s.max())), len(g)))
     return out
 
@@ -399,7 +400,8 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     if len(candidates) < cfg.min_step_points * cfg.min_steps:
         timer.lap("seeds")
         return []  # nothing stands off the floor
-    tall = _tall_structures(g_pts[candidates])
+    candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
+    tall = _tall_structures(candidate_pts)
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
@@ -407,13 +409,12 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    overhung[in_tall_cells[_lowest_short_columns(g_pts[in_tall_cells])]] = True
+    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells))]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
     fits = []
     confident = []  # frames of flights fitted with confidence: seeds inside them add nothing
-    candidate_pts = g_pts[candidates]  # gathered once for every seed's box
     for d, lat_box, s_box in seeds:
         centre = d * (0.5 * (s_box[0] + s_box[1])) + np.array([-d[1], d[0]]) * (0.5 * (lat_box[0] + lat_box[1]))
         if any(_footprint(centre[None, :], frame, 0.8, 0.3)[0] for frame in confident):
@@ -514,7 +515,7 @@ def _ceiling_mask(g_pts: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
     hist, edges = np.histogram(z_above, bins=bins)
     for peak in np.nonzero(hist > max(min_fraction * len(z_above), 50))[0]:
         level = (z >= edges[peak] - 0.03) & (z < edges[peak + 1] + 0.03)
-        xy = g_pts[np.flatnonzero(level), :2]
+        xy = geo.take_rows(g_pts, level)[:, :2]
         if np.ptp(xy[:, 0]) > 2.0 and np.ptp(xy[:, 1]) > 2.0 and _area_coverage(xy) > 0.3:
             mask |= level
     return mask
@@ -553,7 +554,7 @@ def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     z_rel = p[:, 2] - p[:, 2].min()
     # by cell, then by height: one sort on a packed key, several times faster than np.lexsort
     order = np.argsort(inverse * (float(z_rel.max()) + 1.0) + z_rel)
-    z, cell = p[order, 2], inverse[order]
+    z, cell = p[:, 2][order], inverse[order]  # (the column, then its rows: faster)
     new_column = np.ones(len(z), bool)
     new_column[1:] = (cell[1:] != cell[:-1]) | (np.diff(z) > max_gap_m)
     starts = np.flatnonzero(new_column)
@@ -613,11 +614,11 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
     sel = np.flatnonzero(sel)
-    idx, p = idx[sel], p[sel]  # the normals of the box alone, not of every candidate
+    idx, p = idx[sel], geo.take_rows(p, sel)  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
-    n = g_nrm[idx]
+    n = geo.take_rows(g_nrm, idx)
     across = np.flatnonzero(~((np.abs(geo.rows_times(n[:, :2], d)) < 0.5) & (np.abs(n[:, 2]) < 0.5)))
-    idx, p = idx[across], p[across]
+    idx, p = idx[across], geo.take_rows(p, across)
     if len(idx) < cfg.min_step_points * cfg.min_steps:
         return None, None
     h = p[:, 2] - floor_h
@@ -836,7 +837,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
-    p = g_pts[idx]
+    p = geo.take_rows(g_pts, idx)
     s = geo.rows_times(p[:, :2], d)
     h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
@@ -1081,7 +1082,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
         railing_left=False, railing_right=False, railing_height_m=None, plane=tuple(float(c) for c in plane),
         climb_direction=tuple(float(c) for c in climb_c), confidence=confidence,
         nosings=[(tuple(lp), tuple(rp)) for lp, rp in nosing_pts],
-        points=(R.T @ g_pts[idx[members]].T).T, step_index=step_of_point[members],
+        points=(R.T @ geo.take_rows(g_pts, idx[members]).T).T, step_index=step_of_point[members],
     )
     score = float(confidence * (len(steps) * 1000 + members.sum()))
     return score, stair, idx[members], frame
