@@ -890,14 +890,22 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(g_pts, floor_h, d,
                                                                                         lat[observed_at], a, t):
         j_lo, hidden_riser = 0, 0
-    # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)
+    # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)...
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
+    on_flight = pitched and a + j_lo * t < 0.0 < a + j_hi * t
+    if on_flight:
+        # ...unless it stands on the flight, pitched: a lidar sees the steps behind it as well as
+        # those ahead, and the robot goes the way it faces (REP 103: x forward), up the flight when
+        # it faces up it (HDL-32E 9112: 3 steps behind, 4 ahead, taken from the top as 8 going down)
+        direction = "up" if float(R[:2, 0] @ d) >= 0.0 else "down"
     # risers in the order the robot meets them
     steps = list(range(j_lo, j_hi + 1)) if direction == "up" else list(range(j_hi, j_lo - 1, -1))
+    # a robot already on the flight goes on from the first riser ahead of it (the sensor is at
+    # s = 0): the steps under and behind it are behind it
     if direction == "up":
-        # a robot already on the flight goes on from the first riser ahead of it (the sensor is
-        # at s = 0): the steps under and behind it are climbed
         steps = [j for j in steps if a + j * t > 0.0]
+    elif on_flight:
+        steps = [j for j in steps if a + j * t < 0.0]
     if len(steps) < cfg.min_steps:
         return _reject("%d steps, fewer than min_steps", len(steps))
 

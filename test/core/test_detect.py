@@ -431,6 +431,18 @@ def test_pitched_robot_counts_the_step_onto_the_tread_it_takes_for_the_floor(see
     _check(stair, frame.truth, steps_slack=0)
 
 
+# HDL-32E 9112 and 11032 (seed sets 9000, 11000): a robot pitched halfway up a flight of 7, 3 steps
+# behind it and 4 ahead. The lidar sees all round; the end nearest the sensor was the top, so the
+# flight was reported going down, 8 steps from there. On the flight the robot goes the way it faces
+@pytest.mark.parametrize("seed", [9112, 11032])
+def test_robot_pitched_on_the_flight_goes_the_way_it_faces(seed):
+    frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "up" and stair.steps == frame.truth.steps_visible, (stair.direction, stair.steps)
+    assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"] and abs(stair.run_m - frame.truth.run_m) <= TOL["run_m"]
+    assert np.dot(stair.climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
+
+
 # HDL-32E 8070 (seed set 8000): a flight 2.3 m ahead whose few ring arcs tilt the profile's band to
 # 19 deg (truth 29); every start paired the right rise with a run too long, and the lattice settled
 # on 0.55 m runs, which no flight has. The rise and run periodograms paired directly, placed at the
