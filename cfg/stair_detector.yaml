@@ -39,7 +39,7 @@ railing:
   min_points: 10  # a railing needs this many returns (posts and rail together)
   min_length_fraction: 0.4  # a railing runs along at least this fraction of the flight's length
   min_length_m: 0.35  # or along this length, when shorter (a long flight is seen in part)
-  post_min_height_m: 0.2  # without a rail in sight, two posts rising this much make a railing
+  post_min_height_m: 0.2  # without a rail in sight, two posts rising this much make a railing (or one seen well)
   max_wall_fraction: 0.3  # more returns than this fraction above rail height means a wall, not a rail
 thesis:
   voxel_leaf_m: 0.01  # VoxelGrid leaf

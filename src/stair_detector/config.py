@@ -75,7 +75,8 @@ class RailingConfig:
     min_length_fraction: float = _num(0.4, 0.0, 1.0,
                                       "a railing runs along at least this fraction of the flight's length")
     min_length_m: float = _num(0.35, 0.0, 10.0, "or along this length, when shorter (a long flight is seen in part)")
-    post_min_height_m: float = _num(0.2, 0.0, 3.0, "without a rail in sight, two posts rising this much make a railing")
+    post_min_height_m: float = _num(0.2, 0.0, 3.0, "without a rail in sight, two posts rising this much make a railing "
+                                    "(or one seen well)")
     max_wall_fraction: float = _num(0.3, 0.0, 1.0,
                                     "more returns than this fraction above rail height means a wall, not a rail")
 

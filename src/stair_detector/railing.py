@@ -40,6 +40,9 @@ POST_BINS = 4  # a post seen at an angle, with range noise, spans at most this m
 POST_MIN_RETURNS = 4
 # a wall rail stands out this many times over the wall's own scatter in front of its face
 SCATTER_RATIO = 3.0
+# one post is a railing's when this many returns show it rising this much of the band under the
+# rail (LOW_M to height_min_m - 0.05, 0.4 m by default)
+NEWEL_MIN_RETURNS, NEWEL_MIN_RISE_M = 40, 0.3
 
 
 def _bins(s: np.ndarray) -> np.ndarray:
@@ -109,16 +112,24 @@ def _scatter(front: np.ndarray, face: np.ndarray, height: float) -> float:
     return float(np.count_nonzero(~at_front)) * np.count_nonzero(at_face) / max(np.count_nonzero(~at_face), 1)
 
 
-def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> int:
-    """Number of thin columns standing clear of each other, each rising post_min_height_m."""
-    n = 0
+def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> list:
+    """(returns, rise) of each thin column standing clear of the others and rising post_min_height_m."""
+    posts = []
     for first, last in _runs(s):
         if last - first + 1 > POST_BINS:
             continue
         m = (s >= first * BIN_M) & (s < (last + 1) * BIN_M)
-        if m.sum() >= POST_MIN_RETURNS and above[m].max() - above[m].min() >= cfg.post_min_height_m:
-            n += 1
-    return n
+        rise = float(above[m].max() - above[m].min()) if m.any() else 0.0
+        if m.sum() >= POST_MIN_RETURNS and rise >= cfg.post_min_height_m:
+            posts.append((int(m.sum()), rise))
+    return posts
+
+
+def _posts_make_a_railing(posts: list) -> bool:
+    """Two posts, or one seen well from top to bottom of the band under the rail: a low tilting
+    laser sees the railing's first post from close by and the next ones, a metre on, barely
+    (URG 5045: 138 returns over 0.39 m, then 11 returns over 0.08 m)."""
+    return len(posts) >= 2 or any(n >= NEWEL_MIN_RETURNS and rise >= NEWEL_MIN_RISE_M for n, rise in posts)
 
 
 def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np.ndarray,
@@ -181,9 +192,9 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             height = None
         if height is None:
             low_cand = cand & (above < cfg.height_min_m - 0.05)
-            posts = 0 if is_wall else _posts(s[low_cand], above[low_cand], cfg)
-            if posts < 2:
-                log.debug("railing %s: no rail (seen along %.2f m) and %d posts (wall %s)", outward, seen_m, posts,
+            posts = [] if is_wall else _posts(s[low_cand], above[low_cand], cfg)
+            if not _posts_make_a_railing(posts):
+                log.debug("railing %s: no rail (seen along %.2f m) and posts %s (wall %s)", outward, seen_m, posts,
                           is_wall)
                 continue
         if _extent(s[cand]) < need:

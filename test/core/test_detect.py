@@ -283,6 +283,19 @@ def test_railing_sides(kind, seed, sensor):
         assert stair.railing_height_m is None or abs(stair.railing_height_m - t.railing_height_m) < 0.1
 
 
+# URG 5045 and 11105 (seed sets 5000, 11000): the tilting laser sees each railing's first post from
+# close by, 138 returns over the 0.39 m band under the rail, the next post a metre on by 11 returns
+# over 0.08 m, and never the rail; two posts were asked for, and both railings went unseen
+@pytest.mark.parametrize("seed", [5045, 11105])
+def test_railing_of_one_well_seen_post(seed):
+    frame = simulate(random_scene("ascending", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    t = frame.truth
+    assert t.railing_left and t.railing_right and min(t.railing_left_hits, t.railing_right_hits) >= 10
+    assert (stair.railing_left, stair.railing_right) == (True, True)
+    assert stair.railing_height_m is None  # posts only: the rail's height is not measured
+
+
 # URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
 # first box's fit and scores higher (confidence 0.77 against 0.46); the first box's fit, which was
 # kept, measured the 1.53 m flight 4.1 m wide
