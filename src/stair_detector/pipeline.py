@@ -632,7 +632,7 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
+    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -833,7 +833,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     return edges[0], edges[1]
 
 
-def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser):
+def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
