@@ -279,6 +279,8 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         best = plane_up if plane_up is not None else others[-1]
         best_score = level_sharpness(sample, best)
         for alt in others + in_cone:
+            if alt is best:
+                continue  # the plane's up (or the walls') is one of the others: scored already
             score = level_sharpness(sample, alt)
             if score > SHARPER * best_score:
                 best, best_score = alt, score
