@@ -166,7 +166,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # seen from above, the floor below the flight holds most returns and lends its weight to
         # every period: the heights at which levels lie, however many returns each holds, show the rise
         by_presence = _rise_candidates(h, weight, r, cfg, presence=True)
-        rises += [c for c in by_presence if all(abs(c - p) > 0.004 for p in rises)]
+        rises += [c for c in by_presence if _far_from(c, rises)]
         # the treads' edges set the run from the first pass; the band's slope, smeared by the
         # landing and the floor below, can only spoil the start
         starts = [(float(np.clip(r_try / tan_a, cfg.run_min_m, cfg.run_max_m)), r_try) for r_try in rises]
@@ -322,7 +322,15 @@ def _rise_candidates(h: np.ndarray, weight: np.ndarray, r0: float, cfg: StairsCo
     good = np.nonzero(power >= 0.85 * power.max())[0]
     r_period = float(rises[good[-1]]) if len(good) else r0
     cands = [r0, r_period, float(rises[int(np.argmax(power))])]
-    return [c for i, c in enumerate(cands) if all(abs(c - p) > 0.004 for p in cands[:i])]
+    return [c for i, c in enumerate(cands) if _far_from(c, cands[:i])]
+
+
+RISE_TIE_M = 0.004  # candidate rises this close count as one: the lattice is refined from the first alone
+
+
+def _far_from(rise: float, others: list) -> bool:
+    """Whether a candidate rise lies more than RISE_TIE_M from every one of `others`."""
+    return all(abs(rise - other) > RISE_TIE_M for other in others)
 
 
 def max_strip_depth_m(run_m: float) -> float:
