@@ -811,11 +811,14 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     side; the walls the flight runs between show whole.
     """
     lat_dir = np.array([-d[1], d[0]])
-    s = geo.rows_times(g_pts[:, :2], d)
     z = g_pts[:, 2]
-    facing_across = (np.abs(geo.rows_times(g_nrm[:, :2], lat_dir)) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
-    sel = facing_across & (s >= s_span[0]) & (s <= s_span[1]) & (z >= z_span[0]) & (z <= z_span[1])
-    lat, s_sel = geo.rows_times(g_pts[sel, :2], lat_dir), s[sel]
+    # the tests on one column first, over the whole cloud; the products along d and across it
+    # on the rows that pass them alone (a row's product is the same whatever rows go with it)
+    upright_in_band = np.flatnonzero((z >= z_span[0]) & (z <= z_span[1]) & (np.abs(g_nrm[:, 2]) < 0.3))
+    p, n = geo.take_rows(g_pts, upright_in_band), geo.take_rows(g_nrm, upright_in_band)
+    s = geo.rows_times(p[:, :2], d)
+    sel = (np.abs(geo.rows_times(n[:, :2], lat_dir)) > 0.9) & (s >= s_span[0]) & (s <= s_span[1])
+    lat, s_sel = geo.rows_times(p[sel, :2], lat_dir), s[sel]
     edges = [lat_lo, lat_hi]
     for side, sign in ((0, -1.0), (1, 1.0)):
         rel = (lat - edges[side]) * sign  # > 0 outside the flight
