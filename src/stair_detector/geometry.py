@@ -384,7 +384,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         rest, rest_n = take_rows(rest, pick), take_rows(rest_n, pick)
     total = len(rest)
     sample = rest
-    scores, agreements, thickness = [], [], []
+    scores, agreements, level_fits = [], [], []
     levels, walls = [], []
     for attempt in range(tries):
         if len(rest) < 100:
@@ -399,7 +399,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             on_plane = take_rows(rest, inliers)
             lsq, lsq_d = fit_plane_lsq(on_plane)
             level = lsq if lsq[2] > 0 else -lsq
-            thickness.append(float(np.sqrt(np.mean((rows_times(on_plane, lsq) + lsq_d) ** 2))))
+            level_fits.append((on_plane, lsq, lsq_d))  # its thickness is read for the largest level alone
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
@@ -414,7 +414,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
-    if levels and agreements[order[0]] < STAIR_PLANE_AGREE and thickness[order[0]] >= STAIR_PLANE_RMS_M:
+    if levels and agreements[order[0]] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[order[0]]) >= STAIR_PLANE_RMS_M:
         levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
     wall_up = None
     for i in range(len(walls)):
@@ -504,6 +504,11 @@ def column_means(rows: np.ndarray) -> np.ndarray:
     """rows.mean(axis=0) of (N, K) rows, to the last bit, in about half the time: numpy sums down
     an array's rows one after another, as a running sum does, and divides by N."""
     return np.add.accumulate(rows, axis=0)[-1] / len(rows)
+
+
+def _rms_distance(points: np.ndarray, normal: np.ndarray, d: float) -> float:
+    """RMS distance of the points from the plane normal.p + d = 0 (normal of unit length)."""
+    return float(np.sqrt(np.mean((rows_times(points, normal) + d) ** 2)))
 
 
 def fit_plane_lsq(points: np.ndarray) -> tuple:
