@@ -632,7 +632,7 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser), fit
+    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -811,11 +811,14 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     side; the walls the flight runs between show whole.
     """
     lat_dir = np.array([-d[1], d[0]])
-    s = geo.rows_times(g_pts[:, :2], d)
     z = g_pts[:, 2]
-    facing_across = (np.abs(geo.rows_times(g_nrm[:, :2], lat_dir)) > 0.9) & (np.abs(g_nrm[:, 2]) < 0.3)
-    sel = facing_across & (s >= s_span[0]) & (s <= s_span[1]) & (z >= z_span[0]) & (z <= z_span[1])
-    lat, s_sel = geo.rows_times(g_pts[sel, :2], lat_dir), s[sel]
+    # the tests on one column first, over the whole cloud; the products along d and across it
+    # on the rows that pass them alone (a row's product is the same whatever rows go with it)
+    upright_in_band = np.flatnonzero((z >= z_span[0]) & (z <= z_span[1]) & (np.abs(g_nrm[:, 2]) < 0.3))
+    p, n = geo.take_rows(g_pts, upright_in_band), geo.take_rows(g_nrm, upright_in_band)
+    s = geo.rows_times(p[:, :2], d)
+    sel = (np.abs(geo.rows_times(n[:, :2], lat_dir)) > 0.9) & (s >= s_span[0]) & (s <= s_span[1])
+    lat, s_sel = geo.rows_times(p[sel, :2], lat_dir), s[sel]
     edges = [lat_lo, lat_hi]
     for side, sign in ((0, -1.0), (1, 1.0)):
         rel = (lat - edges[side]) * sign  # > 0 outside the flight
@@ -833,7 +836,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     return edges[0], edges[1]
 
 
-def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_tread, tol_riser):
+def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
