@@ -590,8 +590,15 @@ def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_
     # seed nothing: its lattice is carried on in a box along the fitted direction that reaches
     # far below. Not fitted afresh there: the lower floor beyond would swamp a short flight
     frame = stair[3]
-    s_steps = geo.rows_times(g_pts[stair[2], :2], frame.d)
-    longer, _ = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, frame.d,
+    # seen from above, the tread strips are ring arcs whose minor axes lean toward the sensor, and the
+    # climb taken from them can be 4 to 7 deg off (HDL-32E 6061, 8071); side walls run along the flight
+    d = frame.d
+    along_walls = _side_walls_direction(g_pts, g_nrm, d, frame.lat_lo, frame.lat_hi,
+                                        sorted((frame.s_first, frame.s_last)))
+    if along_walls is not None and WALL_TURN_MIN_DEG < np.degrees(np.arccos(min(1.0, along_walls @ d))) < WALL_TURN_MAX_DEG:
+        d = along_walls
+    s_steps = geo.rows_times(g_pts[stair[2], :2], d)
+    longer, _ = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d,
                          (frame.lat_lo, frame.lat_hi),
                          (float(s_steps.min()) - 3.0, float(s_steps.max()) + 1.5), R, config,
                          lattice=(fit.a, fit.t, fit.r))
@@ -804,6 +811,46 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
 TREAD_EDGE_AHEAD, TREAD_EDGE_BEHIND = 0.25, 0.5  # how far, in runs, a tread's seen front edge lies from its nosing
 
 
+WALL_TURN_MIN_DEG, WALL_TURN_MAX_DEG = 0.5, 10.0  # a descending flight's climb turned to its walls' within these
+WALL_MAX_THICKNESS_M, WALL_MIN_LENGTH_RMS_M = 0.03, 0.3  # a wall's face: its returns' RMS across and along it
+
+
+def _nearest_face(rel: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """The `near` returns of the face nearest the flight: the first group of them no more than 5 cm
+    apart across it (`rel`, > 0 outward)."""
+    order = near[np.argsort(rel[near])]
+    cuts = np.flatnonzero(np.diff(rel[order]) > 0.05)
+    return order[:cuts[0] + 1] if len(cuts) else order
+
+
+def _side_walls_direction(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, reach_m: float = 0.6) -> Optional[np.ndarray]:
+    """The unit xy direction of the side walls beside a flight (each a straight face 30 cm RMS
+    along or longer, 3 cm RMS across or thinner), weighted by their returns, turned toward d; None
+    without one. The edges are searched 30 cm inward as well: a climb a few degrees off leaves a
+    wall that far inside an edge at the flight's far end."""
+    lat_dir = np.array([-d[1], d[0]])
+    upright = np.flatnonzero(np.abs(g_nrm[:, 2]) < 0.3)
+    p, n = geo.take_rows(g_pts, upright), geo.take_rows(g_nrm, upright)
+    s, lat = geo.rows_times(p[:, :2], d), geo.rows_times(p[:, :2], lat_dir)
+    across = (np.abs(geo.rows_times(n[:, :2], lat_dir)) > 0.9) & (s >= s_span[0] - 0.5) & (s <= s_span[1] + 0.5)
+    total, weight = np.zeros(2), 0
+    for edge, sign in ((lat_lo, -1.0), (lat_hi, 1.0)):
+        rel = (lat - edge) * sign  # > 0 outside the flight
+        near = np.flatnonzero(across & (rel > -0.3) & (rel < reach_m))
+        if len(near) < 50:
+            continue
+        face = _nearest_face(rel, near)
+        if len(face) < 50:
+            continue
+        xy = p[face, :2] - geo.column_means(p[face, :2])
+        spread, axes = np.linalg.eigh(xy.T @ xy / len(xy))
+        if np.sqrt(spread[1]) < WALL_MIN_LENGTH_RMS_M or np.sqrt(spread[0]) > WALL_MAX_THICKNESS_M:
+            continue
+        major = axes[:, 1] if axes[:, 1] @ d > 0 else -axes[:, 1]
+        total, weight = total + len(face) * major, weight + len(face)
+    return geo.unit(total) if weight else None
+
+
 def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: float = 0.6) -> tuple:
     """(lat_lo, lat_hi) moved out to the faces of side walls that run along the flight beside it.
 
@@ -825,10 +872,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
         near = np.flatnonzero((rel > -0.05) & (rel < reach_m))
         if len(near) < 30:
             continue
-        order = near[np.argsort(rel[near])]
-        # the nearest face: the first group of returns no more than 5 cm apart across the flight
-        cuts = np.flatnonzero(np.diff(rel[order]) > 0.05)
-        first = order[:cuts[0] + 1] if len(cuts) else order
+        first = _nearest_face(rel, near)
         if len(first) >= 30 and np.ptp(s_sel[first]) >= 0.5 * (s_span[1] - s_span[0]):
             face = float(np.median(rel[first]))
             if face > 0.0:

@@ -6,6 +6,7 @@ import pytest
 
 from stair_detector.config import Config, config_from_dict
 from stair_detector.detect import DetectionError, detect
+from stair_detector.geometry import rotation_to_up
 from stair_detector.simulate import random_scene, simulate
 
 # Looser than the benchmark's targets (bench/bench_detect.py), so that a regression fails CI.
@@ -294,6 +295,23 @@ def test_railing_of_one_well_seen_post(seed):
     assert t.railing_left and t.railing_right and min(t.railing_left_hits, t.railing_right_hits) >= 10
     assert (stair.railing_left, stair.railing_right) == (True, True)
     assert stair.railing_height_m is None  # posts only: the rail's height is not measured
+
+
+# HDL-32E 8071 and 6061 (seed sets 8000, 6000), seen from the landing: the climb taken from the
+# tread strips (ring arcs, whose minor axes lean toward the sensor) was 6.7 and 4.3 deg off, so the
+# side walls drifted 7 to 12 cm a metre across the railing's band, and the rails were lost to the
+# walls' scatter. The flight runs along its side walls
+@pytest.mark.parametrize("seed", [8071, 6061])
+def test_descending_flight_runs_along_its_side_walls(seed):
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    t = frame.truth
+    R = rotation_to_up(np.asarray(t.up))
+    found, truth = ((R @ np.asarray(v))[:2] for v in (stair.climb_direction, t.climb_direction))
+    cos = found @ truth / np.linalg.norm(found) / np.linalg.norm(truth)
+    assert np.degrees(np.arccos(min(1.0, cos))) < 1.5
+    assert (stair.railing_left, stair.railing_right) == (t.railing_left, t.railing_right)
+    _check(stair, t, steps_slack=0)
 
 
 # URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
