@@ -314,6 +314,18 @@ def test_descending_flight_runs_along_its_side_walls(seed):
     _check(stair, t, steps_slack=0)
 
 
+# HDL-32E 10070 and 10040 (seed set 10000): a rail crossed by one lidar ring a few metres off, 16
+# returns along 0.25 m (15 on 10040's left); a rail seen along 0.3 m was asked for
+@pytest.mark.parametrize("seed", [10070, 10040])
+def test_rail_crossed_by_one_ring(seed):
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    t = frame.truth
+    assert (stair.railing_left, stair.railing_right) == (t.railing_left and t.railing_left_hits >= 10,
+                                                         t.railing_right and t.railing_right_hits >= 10)
+    assert stair.railing_height_m is not None and abs(stair.railing_height_m - t.railing_height_m) < 0.1
+
+
 # URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
 # first box's fit and scores higher (confidence 0.77 against 0.46); the first box's fit, which was
 # kept, measured the 1.53 m flight 4.1 m wide
