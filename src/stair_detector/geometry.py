@@ -414,7 +414,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
-    if levels and agreements[order[0]] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[order[0]]) >= STAIR_PLANE_RMS_M:
+    largest = order[0] if levels else None
+    if levels and agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M:
         levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
     wall_up = None
     for i in range(len(walls)):

@@ -595,8 +595,10 @@ def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_
     d = frame.d
     along_walls = _side_walls_direction(g_pts, g_nrm, d, frame.lat_lo, frame.lat_hi,
                                         sorted((frame.s_first, frame.s_last)))
-    if along_walls is not None and WALL_TURN_MIN_DEG < np.degrees(np.arccos(min(1.0, along_walls @ d))) < WALL_TURN_MAX_DEG:
-        d = along_walls
+    if along_walls is not None:
+        turn_deg = np.degrees(np.arccos(min(1.0, float(along_walls @ d))))
+        if WALL_TURN_MIN_DEG < turn_deg < WALL_TURN_MAX_DEG:
+            d = along_walls
     s_steps = geo.rows_times(g_pts[stair[2], :2], d)
     longer, _ = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d,
                          (frame.lat_lo, frame.lat_hi),
@@ -948,7 +950,7 @@ def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, to
     # risers in the order the robot meets them
     steps = list(range(j_lo, j_hi + 1)) if direction == "up" else list(range(j_hi, j_lo - 1, -1))
     # a robot already on the flight goes on from the first riser ahead of it (the sensor is at
-    # s = 0): the steps under and behind it are behind it
+    # s = 0): the steps under and behind it are done
     if direction == "up":
         steps = [j for j in steps if a + j * t > 0.0]
     elif on_flight:

@@ -28,7 +28,9 @@ RAIL_HALF_M = 0.06  # a rail's returns lie within this of its height (slope erro
 WALL_OFFSET_M = 0.035  # a wall rail stands at least this far off the wall's face
 # and at most this far: a bracket's clearance (4-6 cm) and the rail's own section, with range noise
 WALL_REACH_M = 0.15
-RAIL_RUN_M = 0.2  # a rail is seen along at least this much (one ring's piece of a rail 3 m off); a row of post tops is not
+# a rail is seen along at least this much (one ring's piece of a rail a few metres off); a row of
+# post tops is not
+RAIL_RUN_M = 0.2
 RAIL_PIECE_M = 0.1  # a lidar ring crosses a sloping rail in a piece at least this long; a post top is narrower
 # below rail height, returns unbroken along this much (a bin's gap bridged: a tilting laser's scan
 # line spaces its returns on a wall far off) are a wall; the last tread's post and the landing's,

@@ -482,7 +482,8 @@ def test_robot_pitched_on_the_flight_goes_the_way_it_faces(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e", seed)
     stair = _best(detect(frame.points, Config(seed=seed)))
     assert stair.direction == "up" and stair.steps == frame.truth.steps_visible, (stair.direction, stair.steps)
-    assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"] and abs(stair.run_m - frame.truth.run_m) <= TOL["run_m"]
+    for key in ("rise_m", "run_m"):
+        assert abs(getattr(stair, key) - getattr(frame.truth, key)) <= TOL[key], key
     assert np.dot(stair.climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
 
 
