@@ -44,7 +44,7 @@ POST_MIN_RETURNS = 4
 SCATTER_RATIO = 3.0
 # one post is a railing's when this many returns show it rising this much of the band under the
 # rail (LOW_M to height_min_m - 0.05, 0.4 m by default)
-NEWEL_MIN_RETURNS, NEWEL_MIN_RISE_M = 40, 0.3
+NEWEL_MIN_RETURNS, NEWEL_MIN_RISE_M = 30, 0.3
 
 
 def _bins(s: np.ndarray) -> np.ndarray:
@@ -130,7 +130,7 @@ def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> list:
 def _posts_make_a_railing(posts: list) -> bool:
     """Two posts, or one seen well from top to bottom of the band under the rail: a low tilting
     laser sees the railing's first post from close by and the next ones, a metre on, barely
-    (URG 5045: 138 returns over 0.39 m, then 11 returns over 0.08 m)."""
+    (URG 5045: 138 returns over 0.39 m, then 11 returns over 0.08 m; HDL 3010: 37 returns)."""
     return len(posts) >= 2 or any(n >= NEWEL_MIN_RETURNS and rise >= NEWEL_MIN_RISE_M for n, rise in posts)
 
 
@@ -199,7 +199,9 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
                 log.debug("railing %s: no rail (seen along %.2f m) and posts %s (wall %s)", outward, seen_m, posts,
                           is_wall)
                 continue
-        if _extent(s[cand]) < need:
+        # a railing seen as one post runs as far along the flight as that post is wide
+        one_post = height is None and len(posts) == 1
+        if _extent(s[cand]) < need and not one_post:
             log.debug("railing %s: runs %.2f m of a %.2f m flight", outward, _extent(s[cand]), length)
             continue
         pts = np.nonzero(rail_pts if height is not None else cand)[0]

@@ -286,10 +286,11 @@ def test_railing_sides(kind, seed, sensor):
 
 # URG 5045 and 11105 (seed sets 5000, 11000): the tilting laser sees each railing's first post from
 # close by, 138 returns over the 0.39 m band under the rail, the next post a metre on by 11 returns
-# over 0.08 m, and never the rail; two posts were asked for, and both railings went unseen
-@pytest.mark.parametrize("seed", [5045, 11105])
-def test_railing_of_one_well_seen_post(seed):
-    frame = simulate(random_scene("ascending", seed, "urg04lx"), "urg04lx", seed)
+# over 0.08 m, and never the rail; two posts were asked for, and both railings went unseen. HDL-32E
+# 3010 (seed set 3000) sees each first post by 37 returns
+@pytest.mark.parametrize("seed,sensor", [(5045, "urg04lx"), (11105, "urg04lx"), (3010, "hdl32e")])
+def test_railing_of_one_well_seen_post(seed, sensor):
+    frame = simulate(random_scene("ascending", seed, sensor), sensor, seed)
     stair = _best(detect(frame.points, Config(seed=seed)))
     t = frame.truth
     assert t.railing_left and t.railing_right and min(t.railing_left_hits, t.railing_right_hits) >= 10
@@ -324,6 +325,16 @@ def test_rail_crossed_by_one_ring(seed):
     assert (stair.railing_left, stair.railing_right) == (t.railing_left and t.railing_left_hits >= 10,
                                                          t.railing_right and t.railing_right_hits >= 10)
     assert stair.railing_height_m is not None and abs(stair.railing_height_m - t.railing_height_m) < 0.1
+
+
+# HDL-32E 12110 (seed set 12000): the railing shows as its first post alone, 148 returns; a railing
+# must run along 0.35 m of the flight, and one post runs as far as it is wide (0.23 m)
+def test_railing_of_one_post_needs_no_length_along_the_flight():
+    seed = 12110
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    t = frame.truth
+    assert (stair.railing_left, stair.railing_right) == (t.railing_left, t.railing_right) == (False, True)
 
 
 # URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
