@@ -199,9 +199,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
                 log.debug("railing %s: no rail (seen along %.2f m) and posts %s (wall %s)", outward, seen_m, posts,
                           is_wall)
                 continue
-        # a railing seen as one post runs as far along the flight as that post is wide
-        one_post = height is None and len(posts) == 1
-        if _extent(s[cand]) < need and not one_post:
+        if _extent(s[cand]) < need:
             log.debug("railing %s: runs %.2f m of a %.2f m flight", outward, _extent(s[cand]), length)
             continue
         pts = np.nonzero(rail_pts if height is not None else cand)[0]

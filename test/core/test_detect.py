@@ -327,16 +327,6 @@ def test_rail_crossed_by_one_ring(seed):
     assert stair.railing_height_m is not None and abs(stair.railing_height_m - t.railing_height_m) < 0.1
 
 
-# HDL-32E 12110 (seed set 12000): the railing shows as its first post alone, 148 returns; a railing
-# must run along 0.35 m of the flight, and one post runs as far as it is wide (0.23 m)
-def test_railing_of_one_post_needs_no_length_along_the_flight():
-    seed = 12110
-    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    t = frame.truth
-    assert (stair.railing_left, stair.railing_right) == (t.railing_left, t.railing_right) == (False, True)
-
-
 # URG 9116 (descending): the flight's lattice carried on down the flight counts as many steps as the
 # first box's fit and scores higher (confidence 0.77 against 0.46); the first box's fit, which was
 # kept, measured the 1.53 m flight 4.1 m wide
