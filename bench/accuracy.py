@@ -11,8 +11,9 @@ Matching. On a staircase scene every reported staircase is a candidate; one is l
 flight when the midpoint of its first nosing lies within `match_radius_m` of one of the truth's
 nosings (steps ahead of the sensor), taken as the segment between its ends: a flight seen in part
 across (a lidar on the top landing sees the near half of the treads below under its field of
-view) is found where its seen part lies, and its width is scored as an error. A detection without nosing points (the thesis
-method when its lines fail) is localised when the truth's nosing midpoints lie within
+view) is found where its seen part lies, and its width is scored as an error. A detection without
+nosing points (the thesis method when its lines fail) is localised when the truth's nosing
+midpoints lie within
 `plane_tolerance_m` of its plane (median). The nearest localised candidate is the true positive;
 every other reported staircase is a false positive, and on a ramp or room scene every reported
 staircase is one. Errors are taken on the true positive only; height is compared with the truth's
@@ -74,10 +75,10 @@ def _distance_to_segments(p: np.ndarray, segments: np.ndarray) -> float:
     return float(np.min(np.linalg.norm(p - (a + along[:, None] * ab), axis=1)))
 
 
-def _locate(stair: dict, truth_mids: np.ndarray, truth_segments: np.ndarray, match_radius_m: float,
+def _locate(stair: dict, truth_segments: np.ndarray, match_radius_m: float,
             plane_tolerance_m: float) -> Optional[float]:
     """Distance used to match (smaller is better), or None when the staircase is not on the flight."""
-    if len(truth_mids) == 0:
+    if len(truth_segments) == 0:
         return 0.0  # nothing to localise against: accept
     mid = _midpoint(stair.get("first_nosing_left"), stair.get("first_nosing_right"))
     if mid is not None:
@@ -88,7 +89,7 @@ def _locate(stair: dict, truth_mids: np.ndarray, truth_segments: np.ndarray, mat
         p = np.asarray(plane, dtype=float)
         n = np.linalg.norm(p[:3])
         if n > 0:
-            d = float(np.median(np.abs(truth_mids @ p[:3] + p[3]) / n))
+            d = float(np.median(np.abs(truth_segments.mean(axis=1) @ p[:3] + p[3]) / n))
             return d if d <= plane_tolerance_m else None
     return None
 
@@ -121,9 +122,8 @@ def evaluate(result, truth, match_radius_m: float = MATCH_RADIUS_M,
     # sight: finding it is a bonus, missing it no miss
     row["in_sight"] = int(gt.get("steps_visible") or 0) >= MIN_VISIBLE_STEPS
     segments = _truth_segments(gt)
-    mids = segments.mean(axis=1)
     located = [(d, i) for i, s in enumerate(stairs)
-               if (d := _locate(s, mids, segments, match_radius_m, plane_tolerance_m)) is not None]
+               if (d := _locate(s, segments, match_radius_m, plane_tolerance_m)) is not None]
     if not located:
         row["fn"] = int(row["in_sight"])
         return row
