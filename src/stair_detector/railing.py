@@ -121,9 +121,9 @@ def _posts(s: np.ndarray, above: np.ndarray, cfg: RailingConfig) -> list:
         if last - first + 1 > POST_BINS:
             continue
         m = (s >= first * BIN_M) & (s < (last + 1) * BIN_M)
-        rise = float(above[m].max() - above[m].min()) if m.any() else 0.0
-        if m.sum() >= POST_MIN_RETURNS and rise >= cfg.post_min_height_m:
-            posts.append((int(m.sum()), rise))
+        returns = int(m.sum())
+        if returns >= POST_MIN_RETURNS and (rise := float(above[m].max() - above[m].min())) >= cfg.post_min_height_m:
+            posts.append((returns, rise))
     return posts
 
 
