@@ -166,6 +166,9 @@ MAX_FLOOR_TILT_DEG = 10.0  # a floor plane tilted more against the cloud's up is
 STRIP_FLOOR_SHARE, STRIP_FLOOR_POINTS_FACTOR = 0.8, 4
 REACH_TIE_M = 0.05  # levels whose nearest returns lie this close alike are seen as near...
 TIED_FLOOR_COUNT_FACTOR = 3  # ...and then the one with this many times the returns is the floor
+# a level one rise below the nearest, reaching this little further, with this many times its
+# returns is the floor: the nearest is the first tread, seen from a sensor held out over it
+TREAD_OVER_FLOOR_REACH_M, TREAD_OVER_FLOOR_COUNT_FACTOR = 0.15, 10
 FLOOR_PEAK_SHARE, PITCHED_FLOOR_PEAK_SHARE = 0.01, 0.05  # a level's least share of the strongest one's returns
 
 
@@ -176,6 +179,8 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     to it: looking out from the robot, its own floor (or landing, or step) comes into view before
     any other. Of two levels seen about as near, the one with far more returns.
     Walls fill more height bins than a small landing does, so the strongest level is no guide.
+    A sensor held out over the first tread of a flight (a camera over a stair mock-up) sees that
+    tread nearest, and the floor it stands on one rise below, with far more returns: the floor.
     """
     fc = config.floor
     z = np.ascontiguousarray(g_pts[:, 2])
@@ -203,6 +208,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     is_peak &= smooth >= max(fc.min_points, share * smooth.max())
     radial = np.hypot(g_pts[:, 0][sel], g_pts[:, 1][sel])  # (each column, then its rows: faster)
     level, best_reach, best_count = None, np.inf, 0
+    levels = []  # (height, reach, returns) of every level in view
     for peak in np.nonzero(is_peak)[0]:
         centre = 0.5 * (edges[peak] + edges[peak + 1])
         members = np.abs(z_sel - centre) < 0.03
@@ -210,6 +216,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
         if count < fc.min_points:
             continue
         reach = float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0])
+        levels.append((centre, reach, count))
         # a lidar's lowest ring meets the landing it stands on and the tread just below its edge at
         # about one reach: of two levels that near alike, the one with far more returns is the
         # floor (HDL-32E 5091: a landing of 1843 returns at 1.19 m lost to a tread of 293 at 1.23)
@@ -218,6 +225,11 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
             level, best_reach, best_count = centre, min(reach, best_reach), count
     if level is None:
         return None
+    # (one rise as the levels' 2 cm bins give it: a bin short of rise_min_m counts)
+    one_rise = (config.stairs.rise_min_m - 0.02, config.stairs.rise_max_m)
+    level = next((centre for centre, reach, count in levels
+                  if one_rise[0] <= level - centre <= one_rise[1] and reach < best_reach + TREAD_OVER_FLOOR_REACH_M
+                  and count > TREAD_OVER_FLOOR_COUNT_FACTOR * best_count), level)
     near = np.abs(z - level) < 0.06
     cand = np.nonzero(near & (facing_up | (np.abs(g_nrm[:, 2]) > 0.5)))[0]
     if len(cand) < fc.min_points:

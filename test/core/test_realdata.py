@@ -1,7 +1,8 @@
 """What the detector makes of real recorded clouds (../shared/realdata, see its README).
 
-The negatives must yield no staircase. The positives are real stairs the detector does not yet
-measure: they are strict xfails, so the day it finds them this file says so and must be updated.
+The negatives must yield no staircase. The Kinect mock-up is measured with its up given; the other
+positives are real stairs the detector does not yet measure: they are strict xfails, so the day it
+finds them this file says so and must be updated.
 """
 from __future__ import annotations
 
@@ -31,13 +32,23 @@ def test_kinect_frame_up_is_estimated(realdata):
     assert np.dot(result.up, [-1.0, 0.0, 0.0]) > np.cos(np.radians(10))
 
 
-@pytest.mark.xfail(strict=True, reason="open: the Kinect stair mock-up (rise 0.10, run 0.28) is not found yet")
 def test_kinect_stairs(realdata):
-    stair = _detect(realdata, "stair-perception/0000_cloud.pcd", up=(-1, 0, 0)).staircases[0]
+    # the camera is held over the first tread, which it sees nearest: the floor is the level one
+    # rise below with far more returns. Measured: 3 steps, rise 0.092 m, run 0.285 m, width 1.01 m
+    # (README: about 0.83; the leg on the first tread and the floor beside it widen it)
+    result = _detect(realdata, "stair-perception/0000_cloud.pcd", up=(-1, 0, 0))
+    assert len(result.staircases) == 1
+    stair = result.staircases[0]
+    assert stair.direction == "up" and stair.steps == 3
     assert stair.rise_m == pytest.approx(0.10, abs=0.02) and stair.run_m == pytest.approx(0.285, abs=0.03)
+    assert 0.75 <= stair.width_m <= 1.1
+    assert not stair.railing_left and not stair.railing_right
+    floor_height = -result.floor.plane[3] / np.dot(result.floor.plane[:3], [-1.0, 0.0, 0.0])
+    assert floor_height == pytest.approx(-0.98, abs=0.03)  # the floor, not the first tread at -0.89
 
 
-@pytest.mark.xfail(strict=True, reason="open: two treads of the Xtion view give rise 0.13, truth about 0.163")
+@pytest.mark.xfail(strict=True, reason="open: the view holds one step (two treads) and the foot of the next "
+                                       "riser, fewer than min_steps (2)")
 def test_xtion_stairs(realdata):  # with --up it was found once (rise 0.161 m); not reliably
     stair = _detect(realdata, "stair_perception/1347691665.301914845.pcd", up=(0.03, -0.6, -0.8)).staircases[0]
     assert stair.rise_m == pytest.approx(0.163, abs=0.02) and stair.run_m == pytest.approx(0.30, abs=0.03)
