@@ -72,13 +72,21 @@ def _best_band(s, h, weight, tans, window):
     k = int(window / 0.01)
     # weightless points only set where the histogram starts and ends: bin the others alone
     pos = np.flatnonzero(weight > 0)
+    every = len(pos) == len(weight)
     w_pos = weight[pos]
+    # weights of one (every weighted return of a profile) are counted: the same sums, as integers
+    counted = bool((w_pos == 1.0).all())
     lows, hists = [], []
+    c = np.empty(len(s))  # one slope's offsets after another, each worked on in place
     for tan_a in tans:
-        c = h - s * tan_a
+        np.multiply(s, tan_a, out=c)
+        np.subtract(h, c, out=c)
         lo = c.min()
-        bins = ((c[pos] - lo) / 0.01).astype(np.int64)
-        hists.append(np.bincount(bins, weights=w_pos, minlength=int((c.max() - lo) / 0.01) + 1))
+        length = int((c.max() - lo) / 0.01) + 1
+        binned = c if every else c.take(pos)
+        binned -= lo
+        binned /= 0.01
+        hists.append(np.bincount(binned.astype(np.int64), weights=None if counted else w_pos, minlength=length))
         lows.append(lo)
     # the windows of all slopes at once, on the histograms padded with zeros to one length
     lengths = np.array([len(hist) for hist in hists])
