@@ -8,6 +8,7 @@ alternating point-to-element assignment and least squares, then read each step o
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional
 
@@ -17,17 +18,47 @@ from .config import StairsConfig
 from .geometry import rows_times, run_percentiles, smooth3, sorted_median
 
 
-@dataclass
+@dataclass(eq=False)
 class ProfileFit:
+    """A lattice fitted to a profile's points. Its assignment of every point is made when first
+    asked for: most lattices tried lose on the score, which the weighted points give alone."""
     a: float  # position of the virtual nosing 0 (floor level) along the direction
     t: float  # run
     r: float  # rise
-    inlier: np.ndarray  # bool per corridor point
-    tread_j: np.ndarray  # int per corridor point: tread level index, or a big sentinel
-    riser_j: np.ndarray  # int per corridor point: riser index, or a big sentinel
-    score: float = 0.0
-    tread_all: np.ndarray = None  # tread_j and riser_j with the weightless points too (for extents)
-    riser_all: np.ndarray = None
+    score: float
+    tread_w: np.ndarray  # tread level index of each weighted point, in order, or NONE
+    points: "_Profile"  # what was fitted, and how
+    tol_tread: float
+    tol_riser: float
+    risers_in_view: bool
+
+    @functools.cached_property
+    def _assigned(self) -> tuple:
+        inlier, tread_all, riser_all = assign(self.points.s, self.points.h, self.a, self.t, self.r, self.tol_tread,
+                                              self.tol_riser, self.risers_in_view)
+        # weightless points (walls) may lie on the polyline, but they are no evidence of a step
+        weighted = self.points.weighted
+        return inlier, np.where(weighted, tread_all, NONE), np.where(weighted, riser_all, NONE), tread_all, riser_all
+
+    @property
+    def inlier(self) -> np.ndarray:  # bool per corridor point
+        return self._assigned[0]
+
+    @property
+    def tread_j(self) -> np.ndarray:  # int per corridor point: tread level index, or NONE
+        return self._assigned[1]
+
+    @property
+    def riser_j(self) -> np.ndarray:  # int per corridor point: riser index, or NONE
+        return self._assigned[2]
+
+    @property
+    def tread_all(self) -> np.ndarray:  # tread_j and riser_j with the weightless points too (for extents)
+        return self._assigned[3]
+
+    @property
+    def riser_all(self) -> np.ndarray:
+        return self._assigned[4]
 
 
 @dataclass
@@ -158,8 +189,9 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     point is taken for a riser, and the lattice hangs on the treads' nosing edges alone. `start`,
     the (a, t, r) of a lattice fitted before on part of these points, is refined alone.
     """
+    points = _Profile(s, h, weight)
     if start is not None:
-        return _refine(s, h, weight, *start, cfg, tol_tread, tol_riser, risers_in_view)
+        return _refine(points, *start, cfg, tol_tread, tol_riser, risers_in_view)
     init = slope_band_init(s, h, weight, cfg)
     if init is None:
         return None
@@ -182,7 +214,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     starts += [(t_try, t_try * tan_a) for t_try in runs]
     best = None
     for t_try, r_try in starts:
-        fit = _refine(s, h, weight, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
+        fit = _refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
         if fit is not None and (best is None or fit.score > best.score):
             best = fit
     if best is not None and risers_in_view and best.t > cfg.run_max_m:
@@ -200,20 +232,20 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
                 at_risers = _riser_phase(s, h, weight, t_try, r_try)
                 if at_risers is None:
                     continue
-                fit = _refine(s, h, weight, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
+                fit = _refine(points, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                 if fit is not None and fit.score > paired.score:
                     paired = fit
         # the run alone was wrong: a pair that changes the rise too fitted something else
         if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
             best = paired
     if best is not None and risers_in_view:
-        best = _resolve_alias(best, s, h, weight, cfg, tol_tread, tol_riser)
+        best = _resolve_alias(best, points, cfg, tol_tread, tol_riser)
     elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:
         # seen from above, a lattice of every other tread (twice the rise and run) holds an
         # unbroken run of strips too; the true one holds the strips in between as well. Only
         # within the accepted ranges: half a small rise puts a level within the tolerance of
         # nearly every height, and some clutter makes a strip there
-        half = _refine(s, h, weight, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
+        half = _refine(points, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
         if half is not None and half.score > best.score:
             best = half
     return best
@@ -238,16 +270,17 @@ def _riser_phase(s: np.ndarray, h: np.ndarray, weight: np.ndarray, t: float, r: 
 
 
 def _level_rms(fit: ProfileFit, h: np.ndarray, weight: np.ndarray) -> float:
-    """Weighted RMS of the tread points' heights about their levels (the floor excluded)."""
-    seen = (fit.tread_j != NONE) & (fit.tread_j != 0) & (weight > 0)
+    """Weighted RMS of the tread points' heights about their levels (the floor excluded), of the
+    weighted points' heights h and weights."""
+    seen = (fit.tread_w != NONE) & (fit.tread_w != 0)
     if seen.sum() < 3:
         return np.inf
     w = weight[seen]
     # np.average's sums, without its checks
-    return float(np.sqrt((((h[seen] - fit.tread_j[seen] * fit.r) ** 2) * w).sum() / w.sum()))
+    return float(np.sqrt((((h[seen] - fit.tread_w[seen] * fit.r) ** 2) * w).sum() / w.sum()))
 
 
-def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> ProfileFit:
+def _resolve_alias(fit: ProfileFit, points, cfg, tol_tread, tol_riser) -> ProfileFit:
     """The lattice re-indexed one level up or down, when that one runs through the treads.
 
     When the lowest tread seen is the k-th above the floor (a robot already on the flight, a
@@ -255,21 +288,23 @@ def _resolve_alias(fit: ProfileFit, s, h, weight, cfg, tol_tread, tol_riser) -> 
     tolerance too and explain as many points; only the levels' residuals tell the true rise, or,
     where the levels hold few returns, how many more of the risers' returns the alias explains.
     """
-    on_levels = (fit.tread_j != NONE) & (fit.tread_j > 0) & (weight > 0)
-    levels = fit.tread_j[on_levels]
+    h, weight = points.h_w, points.weight_w  # (only weighted points are on levels)
+    on_levels = (fit.tread_w != NONE) & (fit.tread_w > 0)
+    levels = fit.tread_w[on_levels]
     if len(levels) < 3 or levels.min() < 3:
         return fit
     level_weight = np.bincount(levels - levels.min(), weights=weight[on_levels])
     # a flight above the sensor shows its risers alone, and the few riser returns near a level say
     # little of its height: there an alias must explain clearly more of the risers' returns
+    # (seen from below, a fit's score is the weight of its inliers)
     few_on_levels = (np.count_nonzero(level_weight >= cfg.min_step_points) < 2
-                     or level_weight.sum() < 0.2 * weight[fit.inlier].sum())
+                     or level_weight.sum() < 0.2 * fit.score)
     k = float(np.median(levels))
     best, best_rms = fit, _level_rms(fit, h, weight)
     for shift in (-1, 1):
         r_alt = fit.r * k / (k + shift)
         # the risers stay where they were seen: nosing j moves to j + shift
-        alt = _refine(s, h, weight, fit.a - shift * fit.t, fit.t, r_alt, cfg, tol_tread, tol_riser, True)
+        alt = _refine(points, fit.a - shift * fit.t, fit.t, r_alt, cfg, tol_tread, tol_riser, True)
         if alt is None:
             continue
         rms = _level_rms(alt, h, weight)
@@ -442,13 +477,21 @@ def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
     return 0.5 * cfg.rise_min_m <= r <= 1.5 * cfg.rise_max_m and 0.5 * cfg.run_min_m <= t <= 1.5 * cfg.run_max_m
 
 
-def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) -> Optional[ProfileFit]:
-    # weightless points take no part in the lattice: it is refined on the others alone, and
-    # all points are assigned once at the end
-    all_s, all_h, all_weight = s, h, weight
-    weighted = weight > 0
-    use = np.flatnonzero(weighted)
-    s, h, weight = s[use], h[use], weight[use]
+class _Profile:
+    """A profile's points as _refine takes them, gathered once for every lattice refined on them:
+    weightless points take no part in the lattice, which is refined and scored on the others alone."""
+
+    def __init__(self, s: np.ndarray, h: np.ndarray, weight: np.ndarray):
+        self.s, self.h, self.weight = s, h, weight
+        self.weighted = weight > 0
+        use = np.flatnonzero(self.weighted)
+        self.s_w, self.h_w, self.weight_w = s[use], h[use], weight[use]
+        # weights of 0 and 1 alone (a profile's are): any sum of them is exact, in any order
+        self.unit = bool(((weight == 0.0) | (weight == 1.0)).all())
+
+
+def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) -> Optional[ProfileFit]:
+    s, h, weight = points.s_w, points.h_w, points.weight_w
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
@@ -459,18 +502,18 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             # (seen from above, a tread shows only its part by the nosing, and no riser above it)
             tsel &= tread_interior(s, tread_j, a, t, tol_riser)
         # the selections as indices: gathering by a mask costs three times np.flatnonzero and a take
-        tsel, rsel = np.flatnonzero(tsel), np.flatnonzero(on_riser)
+        tsel, rsel = tsel.nonzero()[0], on_riser.nonzero()[0]
         new_r = r
-        levels = tread_j[tsel]
+        levels = tread_j.take(tsel)
         if len(levels) >= 3 and levels.min() != levels.max():
-            w_levels = weight[tsel] * levels
-            new_r = float((w_levels * h[tsel]).sum() / (w_levels * levels).sum())
+            w_levels = weight.take(tsel) * levels
+            new_r = float((w_levels * h.take(tsel)).sum() / (w_levels * levels).sum())
         else:
-            bound = _rise_from_risers(h[rsel], riser_j[rsel])
+            bound = _rise_from_risers(h.take(rsel), riser_j.take(rsel))
             if bound is not None:
                 new_r = bound
         new_a, new_t = a, t
-        jr = riser_j[rsel]
+        jr = riser_j.take(rsel)
         strips = [] if risers_in_view else _tread_strips(s, h, weight, new_r, t, tol_tread)
         if len(strips) >= 2:
             # each tread's nosing is its edge toward the level below, the lowest abscissa of its points
@@ -478,19 +521,19 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            w = np.sqrt(weight[rsel])
+            w = np.sqrt(weight.take(rsel))
             # the weighted design matrix [1, j] written in place: np.stack costs more than the fit
             # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
             A = np.empty((len(jr), 2))
             A[:, 0] = w
             np.multiply(jr + 0.0, w, out=A[:, 1])
-            sol, *_ = np.linalg.lstsq(A, s[rsel] * w, rcond=None)
+            sol, *_ = np.linalg.lstsq(A, s.take(rsel) * w, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
-            w = weight[rsel]
-            new_a = float((s[rsel] * w).sum() / w.sum() - j0 * t)  # np.average's sums, without its checks
+            w = weight.take(rsel)
+            new_a = float((s.take(rsel) * w).sum() / w.sum() - j0 * t)  # np.average's sums, without its checks
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
@@ -499,17 +542,19 @@ def _refine(s, h, weight, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) ->
             break
     if not _plausible(r, t, cfg):
         return None
-    inlier, tread_j, riser_j = assign(all_s, all_h, a, t, r, tol_tread, tol_riser, risers_in_view)
-    tread_all, riser_all = tread_j, riser_j
-    # weightless points (walls) may lie on the polyline, but they are no evidence of a step
-    tread_j = np.where(weighted, tread_j, NONE)
-    riser_j = np.where(weighted, riser_j, NONE)
-    if risers_in_view:
-        score = float(all_weight[inlier].sum())
-    else:
+    on_tread, tread_j, on_riser, _ = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+    tread_w = np.where(on_tread, tread_j, NONE).astype(np.int64)
+    score = None
+    if not risers_in_view:
         # the levels at both ends (the landing, the floor below) reward long runs that fit just
         # them, and a fine rise finds some level within tolerance of any point: only an unbroken
-        # run of tread strips counts
-        score = _unbroken_weight(_tread_strips(all_s, all_h, all_weight, r, t, tol_tread))
-    return ProfileFit(a=a, t=t, r=r, inlier=inlier, tread_j=tread_j, riser_j=riser_j,
-                      score=score, tread_all=tread_all, riser_all=riser_all)
+        # run of tread strips counts (of the weighted points alone, as on all of them)
+        score = _unbroken_weight(_tread_strips(s, h, weight, r, t, tol_tread))
+    elif points.unit:
+        # the weight of all the inliers: with weights of 0 and 1 alone, the count of the weighted ones
+        score = float(np.count_nonzero(on_tread | on_riser))
+    fit = ProfileFit(a=a, t=t, r=r, score=score, tread_w=tread_w, points=points, tol_tread=tol_tread,
+                     tol_riser=tol_riser, risers_in_view=risers_in_view)
+    if score is None:
+        fit.score = float(points.weight[fit.inlier].sum())
+    return fit
