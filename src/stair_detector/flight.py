@@ -492,6 +492,9 @@ class _Profile:
 
 def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view) -> Optional[ProfileFit]:
     s, h, weight = points.s_w, points.h_w, points.weight_w
+    # weights of one (the weighted points' with weights of 0 and 1 alone) leave every product and
+    # sum of them as it is: they are left out
+    ones = points.unit
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
@@ -506,7 +509,7 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
         new_r = r
         levels = tread_j.take(tsel)
         if len(levels) >= 3 and levels.min() != levels.max():
-            w_levels = weight.take(tsel) * levels
+            w_levels = levels if ones else weight.take(tsel) * levels
             new_r = float((w_levels * h.take(tsel)).sum() / (w_levels * levels).sum())
         else:
             bound = _rise_from_risers(h.take(rsel), riser_j.take(rsel))
@@ -521,19 +524,29 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            w = np.sqrt(weight.take(rsel))
             # the weighted design matrix [1, j] written in place: np.stack costs more than the fit
             # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
             A = np.empty((len(jr), 2))
-            A[:, 0] = w
-            np.multiply(jr + 0.0, w, out=A[:, 1])
-            sol, *_ = np.linalg.lstsq(A, s.take(rsel) * w, rcond=None)
+            if ones:
+                A[:, 0] = 1.0
+                np.add(jr, 0.0, out=A[:, 1])
+                rhs = s.take(rsel)
+            else:
+                w = np.sqrt(weight.take(rsel))
+                A[:, 0] = w
+                np.multiply(jr + 0.0, w, out=A[:, 1])
+                rhs = s.take(rsel) * w
+            sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
             new_a, new_t = float(sol[0]), float(sol[1])
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])
-            w = weight.take(rsel)
-            new_a = float((s.take(rsel) * w).sum() / w.sum() - j0 * t)  # np.average's sums, without its checks
+            # np.average's sums, without its checks
+            if ones:
+                new_a = float(s.take(rsel).sum() / len(rsel) - j0 * t)
+            else:
+                w = weight.take(rsel)
+                new_a = float((s.take(rsel) * w).sum() / w.sum() - j0 * t)
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
