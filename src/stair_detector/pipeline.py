@@ -617,12 +617,13 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     lat_dir = np.array([-d[1], d[0]])
     idx, p = candidates, candidate_pts
     lat = geo.rows_times(p[:, :2], lat_dir)
-    s_all = geo.rows_times(p[:, :2], d)
     margin = 0.3
-    sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
-    sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
-    sel = np.flatnonzero(sel)
+    sel = np.flatnonzero((lat > lat_box[0] - margin) & (lat < lat_box[1] + margin))
+    # the abscissae of the box's strip across alone (a row's product is the same whatever rows go with it)
+    idx, p = idx[sel], geo.take_rows(p, sel)
+    s_all = geo.rows_times(p[:, :2], d)
+    sel = np.flatnonzero((s_all > s_range[0]) & (s_all < s_range[1]))
     idx, p = idx[sel], geo.take_rows(p, sel)  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = geo.take_rows(g_nrm, idx)
@@ -638,10 +639,11 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
         d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
+    s = geo.rows_times(p[:, :2], d)
+    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
+    return _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -882,13 +884,11 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     return edges[0], edges[1]
 
 
-def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
-    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
+def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
+    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers, of the
+    profile's points p (the rows idx of g_pts), along d at s and h above the floor; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
-    p = geo.take_rows(g_pts, idx)
-    s = geo.rows_times(p[:, :2], d)
-    h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
     lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
