@@ -88,39 +88,60 @@ def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: Stair
     if weight.sum() <= 0:
         return None
     window = cfg.rise_max_m + 0.02
+    extremes = _offset_extremes(s, h)
     coarse = np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 1.0)
-    best = _best_band(s, h, weight, np.tan(np.radians(coarse)), window)
+    best = _best_band(s, h, weight, np.tan(np.radians(coarse)), window, extremes)
     if best is None:
         return None
     centre = np.degrees(np.arctan(best[1]))
     fine = np.arange(centre - 0.75, centre + 0.76, 0.25)
-    best = _best_band(s, h, weight, np.tan(np.radians(fine)), window) or best
+    best = _best_band(s, h, weight, np.tan(np.radians(fine)), window, extremes) or best
     _, tan_a, c0, thickness = best
     return tan_a, c0, thickness
 
 
-def _best_band(s, h, weight, tans, window):
+def _offset_extremes(s: np.ndarray, h: np.ndarray) -> tuple:
+    """(indices of the points that can hold the least h - s tan(a), of those that can hold the
+    greatest) for any slope of tan(a) >= 0, a few in a hundred.
+
+    Each offset, fl(h - fl(s tan(a))), grows with h and shrinks with s, rounded or not: a point
+    with another at as high an s and as low an h (for the least) never holds it alone. From the
+    greatest s down, the least is held by points lower than all before them; from the least s up,
+    the greatest by points higher than all before them.
+    """
+    order = np.argsort(s)  # (among equal abscissae, whichever comes first beats the others alike)
+    out = []
+    for along, beats in ((order[::-1], np.less), (order, np.greater)):
+        h_along = h[along]
+        record = (np.minimum if beats is np.less else np.maximum).accumulate(h_along)
+        new = np.ones(len(h_along), bool)
+        beats(h_along[1:], record[:-1], out=new[1:])
+        out.append(along[new])
+    return tuple(out)
+
+
+def _best_band(s, h, weight, tans, window, extremes):
     k = int(window / 0.01)
     # weightless points only set where the histogram starts and ends: bin the others alone
     pos = np.flatnonzero(weight > 0)
-    every = len(pos) == len(weight)
+    s_pos, h_pos = (s, h) if len(pos) == len(weight) else (s[pos], h[pos])
     w_pos = weight[pos]
     # weights of one (every weighted return of a profile) are counted: the same sums, as integers
     counted = bool((w_pos == 1.0).all())
-    lows, hists = [], []
-    c = np.empty(len(s))  # one slope's offsets after another, each worked on in place
-    for tan_a in tans:
-        np.multiply(s, tan_a, out=c)
-        np.subtract(h, c, out=c)
-        lo = c.min()
-        length = int((c.max() - lo) / 0.01) + 1
-        binned = c if every else c.take(pos)
-        binned -= lo
-        binned /= 0.01
-        hists.append(np.bincount(binned.astype(np.int64), weights=None if counted else w_pos, minlength=length))
-        lows.append(lo)
+    # where each histogram starts and ends: the offsets' extremes, from the few points that can
+    # hold them (_offset_extremes; each as the whole profile's offsets give it)
+    low, high = extremes if tans.min() >= 0 else (np.arange(len(s)),) * 2
+    lows = (h[low] - np.multiply.outer(tans, s[low])).min(axis=1)
+    lengths = (((h[high] - np.multiply.outer(tans, s[high])).max(axis=1) - lows) / 0.01).astype(np.int64) + 1
+    hists = []
+    c = np.empty(len(s_pos))  # one slope's offsets after another, each worked on in place
+    for tan_a, lo, length in zip(tans, lows, lengths):
+        np.multiply(s_pos, tan_a, out=c)
+        np.subtract(h_pos, c, out=c)
+        c -= lo
+        c /= 0.01
+        hists.append(np.bincount(c.astype(np.int64), weights=None if counted else w_pos, minlength=length))
     # the windows of all slopes at once, on the histograms padded with zeros to one length
-    lengths = np.array([len(hist) for hist in hists])
     padded = np.zeros((len(tans), max(int(lengths.max()), k)))
     for row, hist in zip(padded, hists):
         row[:len(hist)] = hist
@@ -138,7 +159,7 @@ def _best_band(s, h, weight, tans, window):
     q_lo = np.count_nonzero(cdf < 0.03 * total[:, None], axis=1)
     q_hi = np.count_nonzero(cdf < 0.97 * total[:, None], axis=1)
     thickness = (q_hi - q_lo + 1) * 0.01
-    c0 = np.array(lows) + (start + q_hi + 1) * 0.01
+    c0 = lows + (start + q_hi + 1) * 0.01
     best = None
     for i in np.nonzero(total > 0)[0]:
         key = (inside[i], -thickness[i])
