@@ -137,6 +137,16 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     return inverse, int(inverse[order[-1]]) + 1
 
 
+def renumbered(ids: np.ndarray) -> np.ndarray:
+    """The cell_ids numbers `ids` of some of a cloud's points renumbered densely, as cell_ids
+    numbers the cells of those points alone: it numbers cells in the order of their grid
+    coordinates, whatever points hold them. A table of the cells, without a sort."""
+    occupied = np.zeros(int(ids.max()) + 1 if len(ids) else 0, bool)
+    occupied[ids] = True
+    number = np.cumsum(occupied, dtype=np.int32)  # (a running sum in int32: twice as fast)
+    return number[ids].astype(np.int64) - 1
+
+
 def cell_centroids(points: np.ndarray, cell_m: float) -> tuple:
     """(cell index of every point, centroid of every cell), cells as in cell_ids."""
     ids, n = cell_ids(points, cell_m)

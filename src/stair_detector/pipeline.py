@@ -68,7 +68,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # together they pin it better than any one of them, a small landing least of all. A wall's
         # band at a level's height is no level: walls (and posts) are kept out. The other rows of
         # g_pts are taken as they are: a row's product is the same whatever rows go with it
-        off_walls = np.flatnonzero(~_tall_structures(g_pts))
+        off_walls = np.flatnonzero(~_tall_structures(g_pts)[0])
         for _ in range(2):
             refined = _refine_up_on_levels(g_pts, off_walls)
             if refined is None:
@@ -401,7 +401,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         timer.lap("seeds")
         return []  # nothing stands off the floor
     candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
-    tall = _tall_structures(candidate_pts)
+    tall, cells = _tall_structures(candidate_pts)
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
@@ -409,7 +409,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells))]] = True
+    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells), cells[tall])]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
@@ -545,10 +545,11 @@ TALL_CELL_M = 0.1
 TALL_EXTENT_M = 0.45
 
 
-def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
+def _lowest_short_columns(p: np.ndarray, cells: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     """Points not part of a tall structure when judged by column: in each map cell, the lowest
-    column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can."""
-    inverse, _ = geo.cell_ids(p[:, :2], TALL_CELL_M)
+    column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can. `cells`:
+    the points' map cells as _tall_structures numbered them among more points."""
+    inverse = geo.renumbered(cells)  # (as cell_ids numbers the cells of these points alone)
     if len(p) == 0:
         return np.zeros(0, bool)
     z_rel = p[:, 2] - p[:, 2].min()
@@ -567,8 +568,9 @@ def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     return free
 
 
-def _tall_structures(p: np.ndarray) -> np.ndarray:
-    """Points in map cells whose content spans more height than a riser can: walls, posts, furniture.
+def _tall_structures(p: np.ndarray) -> tuple:
+    """(which points lie in map cells whose content spans more height than a riser can: walls,
+    posts, furniture; every point's map cell, numbered by cell_ids).
 
     They are kept out of the direction seeds and carry no weight in the profile fit, since a wall
     at the back of a room faces the sensor exactly like a riser does.
@@ -578,7 +580,7 @@ def _tall_structures(p: np.ndarray) -> np.ndarray:
     lo = np.full(n, np.inf)
     np.maximum.at(hi, inverse, p[:, 2])
     np.minimum.at(lo, inverse, p[:, 2])
-    return (hi - lo)[inverse] > TALL_EXTENT_M
+    return (hi - lo)[inverse] > TALL_EXTENT_M, inverse
 
 
 def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
