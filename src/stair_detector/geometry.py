@@ -137,6 +137,18 @@ def cell_ids(points: np.ndarray, cell_m: float) -> tuple:
     return inverse, int(inverse[order[-1]]) + 1
 
 
+def index_groups(values: np.ndarray) -> tuple:
+    """(the distinct values ascending, the indices holding each, ascending): np.unique and a
+    np.nonzero(values == value) each, from one stable sort rather than a pass over all values each."""
+    if len(values) == 0:
+        return values[:0], []
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    starts = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
+    ends = np.append(starts[1:], len(values))
+    return ordered[starts], [order[lo:hi] for lo, hi in zip(starts, ends)]
+
+
 def renumbered(ids: np.ndarray) -> np.ndarray:
     """The cell_ids numbers `ids` of some of a cloud's points renumbered densely, as cell_ids
     numbers the cells of those points alone: it numbers cells in the order of their grid

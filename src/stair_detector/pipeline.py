@@ -366,13 +366,9 @@ def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
     inverse, centres = geo.cell_centroids(xy, eps_m / 3.0)
     pcd = geo.to_o3d(np.column_stack([centres, np.zeros(len(centres))]))
     cell_labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=1, print_progress=False))
-    labels = cell_labels[inverse]
-    out = []
-    for lab in np.unique(cell_labels):
-        members = np.nonzero(labels == lab)[0]
-        if lab >= 0 and len(members) >= min_points:
-            out.append(members)
-    return out
+    # (every cell holds points: the points' labels are the cells')
+    return [members for lab, members in zip(*geo.index_groups(cell_labels[inverse]))
+            if lab >= 0 and len(members) >= min_points]
 
 
 def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
@@ -730,17 +726,17 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
     slices = np.floor(h[below] / 0.02).astype(np.int64)
     q = xy[below]
     pooled, n = np.zeros((2, 2)), 0
-    for k in np.unique(slices):
-        m = slices == k
-        if m.sum() < 10:
+    for rows in geo.index_groups(slices)[1]:
+        if len(rows) < 10:
             continue
-        c = q[m] - q[m].mean(axis=0)
+        in_slice = q[rows]
+        c = in_slice - in_slice.mean(axis=0)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
         minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
-            n += int(m.sum())
+            n += len(rows)
     if n < 30:
         return None
     return np.linalg.eigh(pooled)[1][:, 0]
