@@ -68,7 +68,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # together they pin it better than any one of them, a small landing least of all. A wall's
         # band at a level's height is no level: walls (and posts) are kept out. The other rows of
         # g_pts are taken as they are: a row's product is the same whatever rows go with it
-        off_walls = np.flatnonzero(~_tall_structures(g_pts))
+        off_walls = np.flatnonzero(~_tall_structures(g_pts)[0])
         for _ in range(2):
             refined = _refine_up_on_levels(g_pts, off_walls)
             if refined is None:
@@ -378,13 +378,9 @@ def _clusters_2d(xy: np.ndarray, eps_m: float, min_points: int = 15) -> list:
     inverse, centres = geo.cell_centroids(xy, eps_m / 3.0)
     pcd = geo.to_o3d(np.column_stack([centres, np.zeros(len(centres))]))
     cell_labels = np.asarray(pcd.cluster_dbscan(eps=eps_m, min_points=1, print_progress=False))
-    labels = cell_labels[inverse]
-    out = []
-    for lab in np.unique(cell_labels):
-        members = np.nonzero(labels == lab)[0]
-        if lab >= 0 and len(members) >= min_points:
-            out.append(members)
-    return out
+    # (every cell holds points: the points' labels are the cells')
+    return [members for lab, members in zip(*geo.index_groups(cell_labels[inverse]))
+            if lab >= 0 and len(members) >= min_points]
 
 
 def _boxes(xy: np.ndarray, d: np.ndarray, eps_m) -> list:
@@ -413,7 +409,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         timer.lap("seeds")
         return []  # nothing stands off the floor
     candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
-    tall = _tall_structures(candidate_pts)
+    tall, cells = _tall_structures(candidate_pts)
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
@@ -421,7 +417,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a tread under a handrail shares its map cell with the rail: weightless in the fit like the
     # rail, but its returns still show the step
     overhung = np.zeros(len(g_pts), bool)
-    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells))]] = True
+    overhung[in_tall_cells[_lowest_short_columns(geo.take_rows(g_pts, in_tall_cells), cells[tall])]] = True
     timer.lap("seeds")
     flights = []
     used = np.zeros(len(g_pts), bool)
@@ -557,10 +553,11 @@ TALL_CELL_M = 0.1
 TALL_EXTENT_M = 0.45
 
 
-def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
+def _lowest_short_columns(p: np.ndarray, cells: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     """Points not part of a tall structure when judged by column: in each map cell, the lowest
-    column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can."""
-    inverse, _ = geo.cell_ids(p[:, :2], TALL_CELL_M)
+    column of returns (no gap over `max_gap_m`) when it stands no taller than a riser can. `cells`:
+    the points' map cells as _tall_structures numbered them among more points."""
+    inverse = geo.renumbered(cells)  # (as cell_ids numbers the cells of these points alone)
     if len(p) == 0:
         return np.zeros(0, bool)
     z_rel = p[:, 2] - p[:, 2].min()
@@ -579,8 +576,9 @@ def _lowest_short_columns(p: np.ndarray, max_gap_m: float = 0.3) -> np.ndarray:
     return free
 
 
-def _tall_structures(p: np.ndarray) -> np.ndarray:
-    """Points in map cells whose content spans more height than a riser can: walls, posts, furniture.
+def _tall_structures(p: np.ndarray) -> tuple:
+    """(which points lie in map cells whose content spans more height than a riser can: walls,
+    posts, furniture; every point's map cell, numbered by cell_ids).
 
     They are kept out of the direction seeds and carry no weight in the profile fit, since a wall
     at the back of a room faces the sensor exactly like a riser does.
@@ -590,7 +588,7 @@ def _tall_structures(p: np.ndarray) -> np.ndarray:
     lo = np.full(n, np.inf)
     np.maximum.at(hi, inverse, p[:, 2])
     np.minimum.at(lo, inverse, p[:, 2])
-    return (hi - lo)[inverse] > TALL_EXTENT_M
+    return (hi - lo)[inverse] > TALL_EXTENT_M, inverse
 
 
 def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
@@ -629,12 +627,13 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     lat_dir = np.array([-d[1], d[0]])
     idx, p = candidates, candidate_pts
     lat = geo.rows_times(p[:, :2], lat_dir)
-    s_all = geo.rows_times(p[:, :2], d)
     margin = 0.3
-    sel = (lat > lat_box[0] - margin) & (lat < lat_box[1] + margin)
-    sel &= (s_all > s_range[0]) & (s_all < s_range[1])
     # (selections as indices: gathering by a mask costs three times np.flatnonzero and a take)
-    sel = np.flatnonzero(sel)
+    sel = np.flatnonzero((lat > lat_box[0] - margin) & (lat < lat_box[1] + margin))
+    # the abscissae of the box's strip across alone (a row's product is the same whatever rows go with it)
+    idx, p = idx[sel], geo.take_rows(p, sel)
+    s_all = geo.rows_times(p[:, :2], d)
+    sel = np.flatnonzero((s_all > s_range[0]) & (s_all < s_range[1]))
     idx, p = idx[sel], geo.take_rows(p, sel)  # the normals of the box alone, not of every candidate
     # surfaces that run along the climb (side walls, rails seen as lines) say nothing of the steps
     n = geo.take_rows(g_nrm, idx)
@@ -650,10 +649,11 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
         d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
-    fit = fit_profile(geo.rows_times(p[:, :2], d), h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
+    s = geo.rows_times(p[:, :2], d)
+    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
+    return _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -738,17 +738,17 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
     slices = np.floor(h[below] / 0.02).astype(np.int64)
     q = xy[below]
     pooled, n = np.zeros((2, 2)), 0
-    for k in np.unique(slices):
-        m = slices == k
-        if m.sum() < 10:
+    for rows in geo.index_groups(slices)[1]:
+        if len(rows) < 10:
             continue
-        c = q[m] - q[m].mean(axis=0)
+        in_slice = q[rows]
+        c = in_slice - in_slice.mean(axis=0)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
         minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
-            n += int(m.sum())
+            n += len(rows)
     if n < 30:
         return None
     return np.linalg.eigh(pooled)[1][:, 0]
@@ -894,13 +894,11 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
     return edges[0], edges[1]
 
 
-def _measure(fit, d, idx, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
-    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers; the
+def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
+    """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers, of the
+    profile's points p (the rows idx of g_pts), along d at s and h above the floor; the
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
-    p = geo.take_rows(g_pts, idx)
-    s = geo.rows_times(p[:, :2], d)
-    h = p[:, 2] - floor_h
     lat_dir = np.array([-d[1], d[0]])
     lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
