@@ -28,7 +28,7 @@ stairs:
   level_tolerance_m: 0.03  # points within this height of a tread level belong to it
   min_step_points: 8  # a step is seen when its tread and riser hold this many points
   max_rise_deviation_m: 0.04  # each step's rise may differ from the mean by this much
-  max_run_deviation_m: 0.08  # each step's run may differ from the mean by this much (1.5x about one nosing measured off)
+  max_run_deviation_m: 0.1  # each step's run may differ from the mean by this much (1.5x about one nosing measured off)
   min_confidence: 0.3  # flights fitted with less confidence are not reported
 railing:
   enabled: true  # search for railings beside each flight

@@ -59,7 +59,7 @@ class StairsConfig:
     level_tolerance_m: float = _num(0.03, 0.002, 0.2, "points within this height of a tread level belong to it")
     min_step_points: int = _num(8, 1, 10**6, "a step is seen when its tread and riser hold this many points")
     max_rise_deviation_m: float = _num(0.04, 0.001, 0.5, "each step's rise may differ from the mean by this much")
-    max_run_deviation_m: float = _num(0.08, 0.001, 1.0, "each step's run may differ from the mean by this much; two "
+    max_run_deviation_m: float = _num(0.10, 0.001, 1.0, "each step's run may differ from the mean by this much; two "
                                       "runs about one nosing measured off, by 1.5 times this if they sum to two runs")
     min_confidence: float = _num(0.3, 0.0, 1.0, "flights fitted with less confidence are not reported")
 

@@ -464,6 +464,19 @@ def test_one_nosing_measured_off_does_not_end_the_flight():
     assert sum(stair.step_runs_m) / len(stair.step_runs_m) == pytest.approx(stair.run_m)
 
 
+# URG 7046 (seed set 7000): 11 steps down seen from the landing; the first run, from the landing's
+# edge where the lattice puts it to the first nosing measured, reads 0.208 m and the next 0.363 for
+# 0.329: the flight ended after one step. HDL-32E 4111: 3 steps down (runs 0.264 and 0.275 for
+# 0.286) went unfound too. With max_run_deviation_m at 0.10 (was 0.08) both are found, and no flag
+# got worse on 1,560 clouds
+@pytest.mark.parametrize("seed, sensor", [(7046, "urg04lx"), (4111, "hdl32e")])
+def test_descending_flight_with_a_run_read_off_by_a_tenth_is_found(seed, sensor):
+    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    assert stair.direction == "down" and stair.steps == frame.truth.steps_visible, stair.steps
+    _check(stair, frame.truth, steps_slack=0)
+
+
 # URG 11047 (seed set 11000): pitched on the flight, the robot takes the tread ahead for its floor;
 # the tilting laser sees that tread from 12 cm behind its nosing on (a run of 27 cm), and the step
 # up onto it went uncounted: 5 steps of 6. Eleven pitched URG clouds of sets 4000 to 13000 had it
