@@ -38,3 +38,22 @@ def test_cell_ids_number_cells_in_sorted_order():
     _, expected = np.unique(keys, axis=0, return_inverse=True)
     assert n == len(np.unique(keys, axis=0))
     assert np.array_equal(ids, expected.reshape(-1))
+
+
+def test_index_groups_are_unique_and_nonzero():
+    values = np.random.default_rng(1).integers(-5, 40, 3000)
+    distinct, groups = geo.index_groups(values)
+    assert np.array_equal(distinct, np.unique(values))
+    for value, rows in zip(distinct, groups):
+        assert np.array_equal(rows, np.flatnonzero(values == value))
+    empty_values, empty_groups = geo.index_groups(values[:0])
+    assert len(empty_values) == 0 and empty_groups == []
+
+
+def test_renumbered_cells_are_cell_ids_of_the_subset():
+    """Cells numbered among all points, renumbered for some of them, are those points' own cell_ids."""
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-3.0, 3.0, (5000, 2))
+    ids, _ = geo.cell_ids(points, 0.1)
+    subset = np.sort(rng.choice(len(points), 700, replace=False))
+    assert np.array_equal(geo.renumbered(ids[subset]), geo.cell_ids(points[subset], 0.1)[0])
