@@ -79,23 +79,23 @@ class FlightFrame:
 NONE = np.iinfo(np.int32).max
 
 
-def slope_band_init(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> Optional[tuple]:
+def slope_band_init(points: "_Profile", cfg: StairsConfig) -> Optional[tuple]:
     """(tan_alpha, c0, thickness) of the band of slope alpha holding the profile.
 
     All points of a staircase lie between the nosing line and the parallel line through the inner
     corners, one rise below: a band that is thinnest at the true slope.
     """
-    if weight.sum() <= 0:
+    if points.weight.sum() <= 0:
         return None
     window = cfg.rise_max_m + 0.02
-    extremes = _offset_extremes(s, h)
+    extremes = _offset_extremes(points.s, points.h)
     coarse = np.arange(cfg.slope_min_deg, cfg.slope_max_deg + 0.01, 1.0)
-    best = _best_band(s, h, weight, np.tan(np.radians(coarse)), window, extremes)
+    best = _best_band(points, np.tan(np.radians(coarse)), window, extremes)
     if best is None:
         return None
     centre = np.degrees(np.arctan(best[1]))
     fine = np.arange(centre - 0.75, centre + 0.76, 0.25)
-    best = _best_band(s, h, weight, np.tan(np.radians(fine)), window, extremes) or best
+    best = _best_band(points, np.tan(np.radians(fine)), window, extremes) or best
     _, tan_a, c0, thickness = best
     return tan_a, c0, thickness
 
@@ -120,14 +120,13 @@ def _offset_extremes(s: np.ndarray, h: np.ndarray) -> tuple:
     return tuple(out)
 
 
-def _best_band(s, h, weight, tans, window, extremes):
+def _best_band(points: "_Profile", tans, window, extremes):
     k = int(window / 0.01)
+    s, h = points.s, points.h
     # weightless points only set where the histogram starts and ends: bin the others alone
-    pos = np.flatnonzero(weight > 0)
-    s_pos, h_pos = (s, h) if len(pos) == len(weight) else (s[pos], h[pos])
-    w_pos = weight[pos]
+    s_pos, h_pos = points.s_w, points.h_w
     # weights of one (every weighted return of a profile) are counted: the same sums, as integers
-    counted = bool((w_pos == 1.0).all())
+    w_pos = None if points.unit else points.weight_w
     # where each histogram starts and ends: the offsets' extremes, from the few points that can
     # hold them (_offset_extremes; each as the whole profile's offsets give it)
     low, high = extremes if tans.min() >= 0 else (np.arange(len(s)),) * 2
@@ -140,7 +139,7 @@ def _best_band(s, h, weight, tans, window, extremes):
         np.subtract(h_pos, c, out=c)
         c -= lo
         c /= 0.01
-        hists.append(np.bincount(c.astype(np.int64), weights=None if counted else w_pos, minlength=length))
+        hists.append(np.bincount(c.astype(np.int64), weights=w_pos, minlength=length))
     # the windows of all slopes at once, on the histograms padded with zeros to one length
     padded = np.zeros((len(tans), max(int(lengths.max()), k)))
     for row, hist in zip(padded, hists):
@@ -213,7 +212,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     points = _Profile(s, h, weight)
     if start is not None:
         return _refine(points, *start, cfg, tol_tread, tol_riser, risers_in_view)
-    init = slope_band_init(s, h, weight, cfg)
+    init = slope_band_init(points, cfg)
     if init is None:
         return None
     tan_a, c0, thickness = init
