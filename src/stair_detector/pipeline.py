@@ -172,6 +172,32 @@ TREAD_OVER_FLOOR_REACH_M, TREAD_OVER_FLOOR_COUNT_FACTOR = 0.15, 10
 FLOOR_PEAK_SHARE, PITCHED_FLOOR_PEAK_SHARE = 0.01, 0.05  # a level's least share of the strongest one's returns
 
 
+def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: float, share: float,
+                    min_points: int) -> list:
+    """(height, reach, returns) of each horizontal level among the rows `sel`, lowest first: the
+    peaks of their height histogram (2 cm bins) holding at least `share` of the strongest one's
+    returns, and their nearest returns' distance from the sensor's vertical (10th percentile)."""
+    if len(sel) < min_points:
+        return []
+    z_sel = z[sel]
+    bins = np.arange(z_sel.min(), -below_m + 0.02, 0.02)
+    if len(bins) < 2:
+        return []
+    hist, edges = np.histogram(z_sel, bins=bins)
+    smooth = geo.smooth3(hist, 0.5)
+    is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
+    is_peak &= smooth >= max(min_points, share * smooth.max())
+    radial = np.hypot(g_pts[:, 0][sel], g_pts[:, 1][sel])  # (each column, then its rows: faster)
+    levels = []
+    for peak in np.nonzero(is_peak)[0]:
+        centre = 0.5 * (edges[peak] + edges[peak + 1])
+        members = np.abs(z_sel - centre) < 0.03
+        count = np.count_nonzero(members)
+        if count >= min_points:
+            levels.append((centre, float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0]), count))
+    return levels
+
+
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float, pitched: bool):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
@@ -189,34 +215,21 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     below = z < -below_m
     if below.sum() < fc.min_points:
         return None
-    sel = below & facing_up
-    if sel.sum() < fc.min_points:
-        sel = below
-    sel = np.flatnonzero(sel)  # gathered three times: by index, several times faster than by mask
-    z_sel = z[sel]
-    lo = z_sel.min()
-    bins = np.arange(lo, -below_m + 0.02, 0.02)
-    if len(bins) < 2:
-        return None
-    hist, edges = np.histogram(z_sel, bins=bins)
-    smooth = geo.smooth3(hist, 0.5)
-    is_peak = (smooth >= np.roll(smooth, 1)) & (smooth >= np.roll(smooth, -1))
     # a level robot on a landing may see it and the treads below as strips by their edges, each a
     # twentieth of the floor below or less (URG 5106: 48 returns facing up on the landing, 393 on the
     # first tread, 9587 on the floor); a pitched robot sees the treads under it so, and they are no floor
     share = PITCHED_FLOOR_PEAK_SHARE if pitched else FLOOR_PEAK_SHARE
-    is_peak &= smooth >= max(fc.min_points, share * smooth.max())
-    radial = np.hypot(g_pts[:, 0][sel], g_pts[:, 1][sel])  # (each column, then its rows: faster)
+    sel = below & facing_up
+    by_normals = sel.sum() >= fc.min_points
+    levels = _levels_in_view(g_pts, z, np.flatnonzero(sel if by_normals else below), below_m, share,
+                             fc.min_points)
+    if not levels and by_normals:
+        # a far floor seen one lidar ring at a time gets normals off by more than the tolerance
+        # (HDL-32E 7061: 30 of its 6140 returns face up), but facing up more than sideways
+        levels = _levels_in_view(g_pts, z, np.flatnonzero(below & (g_nrm[:, 2] > 0.5)), below_m, share,
+                                 fc.min_points)
     level, best_reach, best_count = None, np.inf, 0
-    levels = []  # (height, reach, returns) of every level in view
-    for peak in np.nonzero(is_peak)[0]:
-        centre = 0.5 * (edges[peak] + edges[peak + 1])
-        members = np.abs(z_sel - centre) < 0.03
-        count = np.count_nonzero(members)
-        if count < fc.min_points:
-            continue
-        reach = float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0])
-        levels.append((centre, reach, count))
+    for centre, reach, count in levels:
         # a lidar's lowest ring meets the landing it stands on and the tread just below its edge at
         # about one reach: of two levels that near alike, the one with far more returns is the
         # floor (HDL-32E 5091: a landing of 1843 returns at 1.19 m lost to a tread of 293 at 1.23)
@@ -267,8 +280,15 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     return normal, d, on_floor
 
 
-def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
-    """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand."""
+def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Optional[float]) -> list:
+    """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand.
+
+    Ascending flights climb away from the sensor, descending ones toward it. But returns that rise
+    from the floor toward the sensor, several rises high and seen nearer than the floor
+    (`floor_reach_m` from the sensor's vertical; None for a robot that may stand on a flight),
+    are a flight seen from above its top: the landing the robot stands on lies in the lidar's
+    blind zone, out of view, and the level found is the floor below (HDL-32E 2071, 10011).
+    """
     seeds = []
     sin_v = np.sin(np.radians(cfg.vertical_tolerance_deg))
     p = geo.take_rows(g_pts, candidates)
@@ -307,6 +327,10 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
             hq = in_region[members, 2] - floor_h
             centre = q.mean(axis=0)
             uphill = _uphill(q, hq) if ascending else None
+            h_lo, h_hi = np.percentile(hq, [5, 95])
+            from_above = (uphill is not None and floor_reach_m is not None and uphill @ centre < 0
+                          and float(np.percentile(np.hypot(q[:, 0], q[:, 1]), 10)) < floor_reach_m
+                          and h_hi - h_lo >= cfg.min_steps * cfg.rise_min_m)
             if uphill is not None:
                 axes = [uphill]
             else:
@@ -318,8 +342,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg) -> list:
                 if strip_d is not None:
                     axes.insert(0, strip_d)
             for d in axes:
-                # ascending flights climb away from the sensor; descending ones climb toward it
-                if (d @ centre < 0) == ascending:
+                if (d @ centre < 0) == ascending and not from_above:
                     d = -d
                 seeds.extend((d, *box) for box in _boxes(q, d, eps_m=None))
     # the best supported first; a flight is rarely found from the twentieth guess
@@ -410,7 +433,13 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         return []  # nothing stands off the floor
     candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
     tall, cells = _tall_structures(candidate_pts)
-    seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg)
+    # a robot tilted as steeply as a flight may stand on one, and sees the steps it has climbed
+    # behind it rise toward it from the floor
+    floor_reach = None
+    if R[2, 2] > np.cos(np.radians(cfg.slope_min_deg)):
+        floor_xy = geo.take_rows(g_pts, np.flatnonzero(on_floor))[:, :2]
+        floor_reach = float(np.percentile(np.hypot(floor_xy[:, 0], floor_xy[:, 1]), 10))
+    seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg, floor_reach)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
     is_tall[in_tall_cells] = True

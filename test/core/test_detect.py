@@ -127,6 +127,34 @@ def test_descending_lidar_flight_as_wide_as_its_walls(seed):
     assert abs(stair.width_m - frame.truth.width_m) < 0.03, (stair.width_m, frame.truth.width_m)
 
 
+# HDL-32E 2071, 7061, 10011 and 13021 (seed sets 2000 to 13000): the landing's edge lies within a
+# metre of the lidar, inside the blind zone under its lowest ring, and the robot's own level is out
+# of view. The level found is the floor below, and the flight rises from it toward the sensor; each
+# tread is one ring arc. Seeds there were turned to climb away from the sensor, and none was found
+@pytest.mark.parametrize("seed", [2071, 7061, 10011, 13021])
+def test_descending_flight_whose_landing_is_out_of_view(seed):
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    result = detect(frame.points, Config(seed=seed))
+    stair = _best(result)
+    truth = frame.truth
+    assert stair.direction == "down"
+    for key in ("rise_m", "run_m", "slope_deg"):
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+    assert abs(stair.steps - truth.steps_visible) <= 1, (stair.steps, truth.steps_visible)
+    # ring arcs seen from above lean toward the sensor (2071: 5.3 deg off)
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(6))
+    # the first nosing reported is the first one in view, on the flight
+    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
+    nosings = [0.5 * (np.array(a) + np.array(b)) for a, b in truth.nosings]
+    assert min(np.linalg.norm(first - n) for n in nosings) < 0.1
+    # ring arcs need not reach the flight's sides (2071 and 13021 are 0.2 and 0.4 m short)
+    assert 0.5 <= stair.width_m <= truth.width_m + TOL["width_m"]
+    # the floor found is the one below the flight, not the landing out of view
+    floor_h = float(np.median(result.floor.points @ np.asarray(truth.up)))
+    landing_h = -truth.floor_plane[3]  # (the truth's floor plane, unit normal up, is the landing's)
+    assert floor_h < landing_h - truth.rise_m * stair.steps
+
+
 # the benchmark's pitched tilting-laser scenes 17 (a sliver of the tread below the level taken for
 # the floor, before the first riser seen) and 27 (that level is itself a tread strip ahead of the
 # sensor): each tread stands on a riser hidden under the sensor, and the robot must climb it
