@@ -515,6 +515,7 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
     # weights of one (the weighted points' with weights of 0 and 1 alone) leave every product and
     # sum of them as it is: they are left out
     ones = points.unit
+    unmoved = False  # whether the last step left the lattice where it was, to the last bit
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
@@ -570,12 +571,14 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
+        unmoved = (new_a, new_t, new_r) == (a, t, r)
         a, t, r = new_a, new_t, new_r
         if converged:
             break
     if not _plausible(r, t, cfg):
         return None
-    on_tread, tread_j, on_riser, _ = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+    if not unmoved:  # (a lattice that did not move has its elements assigned already)
+        on_tread, tread_j, on_riser, _ = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
     tread_w = np.where(on_tread, tread_j, NONE).astype(np.int64)
     score = None
     if not risers_in_view:
