@@ -908,24 +908,31 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     countable = (weight > 0) | overhung
     tj_seen = np.where(countable, fit.tread_all, NONE)
     rj_seen = np.where(countable, fit.riser_all, NONE)
-
-    # step j is riser j with the level j above it (the floor is level 0)
-    def level_seen(j):
-        return j == 0 or (tj_seen == j).sum() >= max(min_pts // 2, 3)
-
-    def seen(j):
-        # a riser of its own, or the two levels it joins (seen from above, risers hide)
-        return (rj_seen == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
-                                                    and (tj_seen == j).sum() + (tj_seen == j - 1).sum() >= min_pts)
-
-    # the longest run of seen steps; a robot already on the flight sees it begin above the floor
-    observed = np.concatenate([tj_seen[tj_seen != NONE], rj_seen[rj_seen != NONE]])
+    on_levels, on_risers = tj_seen[tj_seen != NONE], rj_seen[rj_seen != NONE]
+    observed = np.concatenate([on_levels, on_risers])
     observed_at = (tj != NONE) | (rj != NONE)
     if len(observed) == 0:
         return _reject("no step element seen")
+    # the returns seen on each level and riser, counted once rather than by a comparison each time asked
+    j_min, j_max = int(observed.min()), int(observed.max())
+    level_counts, riser_counts = (np.bincount(js - j_min, minlength=j_max - j_min + 1) for js in (on_levels, on_risers))
+
+    def on_level(j):
+        return int(level_counts[j - j_min]) if j_min <= j <= j_max else 0
+
+    # step j is riser j with the level j above it (the floor is level 0)
+    def level_seen(j):
+        return j == 0 or on_level(j) >= max(min_pts // 2, 3)
+
+    def seen(j):
+        # a riser of its own, or the two levels it joins (seen from above, risers hide)
+        on_riser = int(riser_counts[j - j_min]) if j_min <= j <= j_max else 0
+        return on_riser >= min_pts or (level_seen(j) and level_seen(j - 1) and on_level(j) + on_level(j - 1) >= min_pts)
+
+    # the longest run of seen steps; a robot already on the flight sees it begin above the floor
     runs_found = []
-    j = int(observed.min())
-    while j <= int(observed.max()):
+    j = j_min
+    while j <= j_max:
         if seen(j):
             start = j
             while seen(j + 1):
@@ -940,7 +947,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     pitched = _is_pitched(R)
     # (ahead of the sensor, at s = 0, below a flight that climbs from there)
     before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
-    if (j_lo - 1 >= 1 or before_flight) and (tj_seen == j_lo - 1).sum() >= min_pts:
+    if (j_lo - 1 >= 1 or before_flight) and on_level(j_lo - 1) >= min_pts:
         # a level above the floor stands on a riser, even one hidden under the sensor (a robot
         # pitched on the flight sees the tread before it, not the step below that); so does a
         # level below the floor that a pitched robot sees before the flight's first riser
