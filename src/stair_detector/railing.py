@@ -139,22 +139,25 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
     """Fill stair.railings / railing_left / railing_right / railing_height_m in place."""
     d, lat_dir = frame.d, frame.lat_dir
     s = geo.rows_times(g_pts[:, :2], d)
-    lat = geo.rows_times(g_pts[:, :2], lat_dir)
     s_lo, s_hi = sorted((frame.s_first, frame.s_last))
-    # height above the nosing line h(s) = h_first + slope * (s - s_first)
-    above = g_pts[:, 2] - (frame.h_first + frame.slope * (s - frame.s_first) + frame.floor_h)
     length = max(s_hi - s_lo, 0.3)
     # below its lowest measured nosing the flight goes on down to one rise above its floor: a
     # sensor standing on the flight sees its railing beside and behind itself
     h_lo = frame.h_first + frame.slope * (s_lo - frame.s_first)
     back = max(h_lo - stair.rise_m, 0.0) / frame.slope if frame.slope > 0 else 0.0
-    in_span = (s >= s_lo - 0.3 - back) & (s <= s_hi + 0.3)
+    # every band below lies along the flight's span: the returns beside it alone are searched (a
+    # row's product is the same whatever rows go with it)
+    in_span = np.flatnonzero((s >= s_lo - 0.3 - back) & (s <= s_hi + 0.3))
+    p, s = geo.take_rows(g_pts, in_span), s[in_span]
+    lat = geo.rows_times(p[:, :2], lat_dir)
+    # height above the nosing line h(s) = h_first + slope * (s - s_first)
+    above = p[:, 2] - (frame.h_first + frame.slope * (s - frame.s_first) + frame.floor_h)
     need = min(cfg.min_length_fraction * length, cfg.min_length_m)
     at_rail_heights = (above >= LOW_M) & (above <= cfg.height_max_m + 0.15)
     found = []
     for side_is_hi, edge, outward in ((True, frame.lat_hi, 1.0), (False, frame.lat_lo, -1.0)):
         rel = (lat - edge) * outward  # > 0 outside the flight
-        band = in_span & (rel >= -cfg.side_inset_m) & (rel <= cfg.side_margin_m)
+        band = (rel >= -cfg.side_inset_m) & (rel <= cfg.side_margin_m)
         structure = band & at_rail_heights
         count = int(structure.sum())
         if count < cfg.min_points:
@@ -170,7 +173,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             # measured from the wall's face, not from the flight's edge: a wall stands a few
             # centimetres either side of the edge measured on the treads, and its rail as far again
             # inside it
-            cand = in_span & at_rail_heights & (rel < wall_rel - WALL_OFFSET_M) & (rel >= wall_rel - WALL_REACH_M)
+            cand = at_rail_heights & (rel < wall_rel - WALL_OFFSET_M) & (rel >= wall_rel - WALL_REACH_M)
             face = structure & (rel >= wall_rel - WALL_OFFSET_M)
             behind = structure & (rel > wall_rel + WALL_OFFSET_M)
         else:
@@ -204,10 +207,10 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
             continue
         pts = np.nonzero(rail_pts if height is not None else cand)[0]
         order = np.argsort(s[pts])
-        start_g, end_g = g_pts[pts[order[0]]], g_pts[pts[order[-1]]]
+        start_g, end_g = p[pts[order[0]]], p[pts[order[-1]]]
         is_left = side_is_hi == frame.left_is_lat_hi
         found.append(Railing(side="left" if is_left else "right", height_m=height, start=tuple(R.T @ start_g),
-                             end=tuple(R.T @ end_g), points=(R.T @ g_pts[cand].T).T))
+                             end=tuple(R.T @ end_g), points=(R.T @ p[cand].T).T))
     stair.railings = found
     stair.railing_left = any(r.side == "left" for r in found)
     stair.railing_right = any(r.side == "right" for r in found)
