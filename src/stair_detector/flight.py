@@ -430,7 +430,11 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     j_by_level = j[by_level]
     starts = np.flatnonzero(np.concatenate([[True], j_by_level[1:] != j_by_level[:-1]]))
     levels, counts = j_by_level[starts], np.diff(np.append(starts, len(j_by_level)))
-    s_by_level = s[near[np.lexsort((s[near], j[near]))]]
+    # (the abscissae sorted, then sorted stably by level: the values np.lexsort orders so, in half
+    # its time; the points it might order otherwise lie at one level and abscissa)
+    s_near = s[near]
+    by_s = np.argsort(s_near)
+    s_by_level = s_near[by_s[np.argsort(j[near][by_s], kind="stable")]]
     big = counts >= min_points
     levels, starts, counts = levels[big], starts[big], counts[big]
     lo, hi, nosing = (run_percentiles(s_by_level, starts, counts, q) for q in (*STRIP_PERCENTILES, 2))
