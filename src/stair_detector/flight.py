@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles, smooth3, sorted_median
+from .geometry import rows_times, run_percentiles, smooth3, sorted_median, sorted_percentiles
 
 
 @dataclass(eq=False)
@@ -319,7 +319,7 @@ def _resolve_alias(fit: ProfileFit, points, cfg, tol_tread, tol_riser) -> Profil
     # (seen from below, a fit's score is the weight of its inliers)
     few_on_levels = (np.count_nonzero(level_weight >= cfg.min_step_points) < 2
                      or level_weight.sum() < 0.2 * fit.score)
-    k = float(np.median(levels))
+    k = float(sorted_median(np.sort(levels)))
     best, best_rms = fit, _level_rms(fit, h, weight)
     for shift in (-1, 1):
         r_alt = fit.r * k / (k + shift)
@@ -408,7 +408,7 @@ STRIP_PERCENTILES = (5, 95)  # a strip's depth: what lies between these percenti
 
 def is_strip(s: np.ndarray, run_m: float) -> bool:
     """Whether a level's abscissae span a tread strip's depth at most."""
-    lo, hi = np.percentile(s, STRIP_PERCENTILES)
+    lo, hi = sorted_percentiles(np.sort(s), STRIP_PERCENTILES)
     return hi - lo <= max_strip_depth_m(run_m)
 
 

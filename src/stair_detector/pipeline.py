@@ -96,7 +96,8 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         normal_g, d_g, on_floor = floor
         # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
         # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
-        floor_h = float(np.median(g_pts[:, 2][on_floor]))  # the column, then its rows: twice as fast as both at once
+        # (the column, then its rows: twice as fast as both at once)
+        floor_h = float(geo.sorted_median(np.sort(g_pts[:, 2][on_floor])))
         n_c = R.T @ normal_g
         floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
 
@@ -709,7 +710,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
     on_levels = _one_of(tj, levels)
     if not on_levels.any():
         return 0.0
-    lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
+    lat_lo, lat_hi = geo.sorted_percentiles(np.sort(lat[on_levels]), [2, 98])
     clear = interior & (lat > lat_lo + SIDE_CLEARANCE_M) & (lat < lat_hi - SIDE_CLEARANCE_M)
     cell, n_cells = geo.cell_ids(np.column_stack([s, lat]), WALL_CELL_M)
     cells = walled = 0
@@ -812,13 +813,13 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     behind nosing 0, a run of 27 cm)."""
     if a <= 0.0 or len(lat_steps) < 10:
         return False
-    lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
+    lat_lo, lat_hi = geo.sorted_percentiles(np.sort(lat_steps), [5, 95])
     lat = geo.rows_times(g_pts[:, :2], np.array([-d[1], d[0]]))
     s = geo.rows_times(g_pts[:, :2], d)
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
-    front_edge = float(np.percentile(s[level], 2))
+    front_edge = float(geo.sorted_percentiles(np.sort(s[level]), 2)[0])
     return is_strip(s[level], t) and -TREAD_EDGE_AHEAD * t <= front_edge - a <= TREAD_EDGE_BEHIND * t
 
 
@@ -888,7 +889,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
             continue
         first = _nearest_face(rel, near)
         if len(first) >= 30 and np.ptp(s_sel[first]) >= 0.5 * (s_span[1] - s_span[0]):
-            face = float(np.median(rel[first]))
+            face = float(geo.sorted_median(np.sort(rel[first])))
             if face > 0.0:
                 edges[side] += sign * face
     return edges[0], edges[1]

@@ -57,7 +57,7 @@ def _extent(s: np.ndarray) -> float:
     if len(s) == 0:
         return 0.0
     b = _bins(s)
-    lo, hi = np.percentile(b, [5, 95])
+    lo, hi = geo.sorted_percentiles(b, [5, 95])  # (np.unique's bins: ascending)
     return float(hi - lo + 1) * BIN_M
 
 
@@ -169,7 +169,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         high = band & (above > cfg.height_max_m + 0.3) & (above < WALL_TOP_M)
         is_wall = wall_run >= WALL_RUN_M or high.sum() > cfg.max_wall_fraction * count
         if is_wall:
-            wall_rel = float(np.median(rel[low])) if low.any() else float(np.median(rel[structure]))
+            wall_rel = float(geo.sorted_median(np.sort(rel[low] if low.any() else rel[structure])))
             # measured from the wall's face, not from the flight's edge: a wall stands a few
             # centimetres either side of the edge measured on the treads, and its rail as far again
             # inside it
@@ -183,7 +183,7 @@ def find_railings(stair: Staircase, frame: FlightFrame, g_pts: np.ndarray, R: np
         behind &= above >= cfg.height_min_m - 0.05
         rail_pts = np.zeros(len(s), bool)
         rail_pts[np.nonzero(top)[0][_rail_line(s[top], above[top], s[behind], above[behind])]] = True
-        height = float(np.median(above[rail_pts])) if rail_pts.any() else None
+        height = float(geo.sorted_median(np.sort(above[rail_pts]))) if rail_pts.any() else None
         seen_m = _rail_seen(s[rail_pts])
         if seen_m < RAIL_RUN_M or not cfg.height_min_m <= height <= cfg.height_max_m:
             height = None
