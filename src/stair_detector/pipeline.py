@@ -743,10 +743,14 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         if len(rows) < 10:
             continue
         in_slice = q[rows]
-        c = in_slice - in_slice.mean(axis=0)
+        c = in_slice - geo.column_means(in_slice)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
-        minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
+        # the 5th and 95th percentiles along both axes at once, from the two axes' sorted coordinates end to end
+        count = len(rows)
+        ends = geo.run_percentiles(np.sort((c @ evecs).T, axis=1).ravel(), np.array([0, 0, count, count]),
+                                   np.full(4, count), np.array([5.0, 95.0, 5.0, 95.0]))
+        minor, major = ends[1] - ends[0], ends[3] - ends[2]
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
             n += len(rows)
