@@ -905,7 +905,6 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
-    lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points
@@ -958,8 +957,8 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         # level below the floor that a pitched robot sees before the flight's first riser
         j_lo -= 1
         hidden_riser = j_lo
-    elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(g_pts, floor_h, d,
-                                                                                        lat[observed_at], a, t):
+    elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(
+            g_pts, floor_h, d, geo.rows_times(geo.take_rows(p, observed_at)[:, :2], lat_dir), a, t):
         j_lo, hidden_riser = 0, 0
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)...
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
@@ -1067,6 +1066,8 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     # their tilt: there the rise lattice check above is the test
     if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_h=-floor_h if pitched else None):
         return _reject("treads not level or risers not upright")
+    # the offsets across the climb, once the steps pass the tests that need none (most candidates fail one)
+    lat = geo.rows_times(p[:, :2], lat_dir)
     if direction == "up" and _walled_treads(s, lat, h, tj, interior, [j for j in steps if j != 0], r) > MAX_WALLED_TREADS:
         return _reject("returns above and below the treads: vertical sides cut at the levels")
     rise_m = float(np.mean(rises))
