@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles, smooth3, sorted_median
+from .geometry import rows_times, run_percentiles, smooth3, sorted_median, sorted_percentiles
 
 
 @dataclass(eq=False)
@@ -319,7 +319,7 @@ def _resolve_alias(fit: ProfileFit, points, cfg, tol_tread, tol_riser) -> Profil
     # (seen from below, a fit's score is the weight of its inliers)
     few_on_levels = (np.count_nonzero(level_weight >= cfg.min_step_points) < 2
                      or level_weight.sum() < 0.2 * fit.score)
-    k = float(np.median(levels))
+    k = float(sorted_median(np.sort(levels)))
     best, best_rms = fit, _level_rms(fit, h, weight)
     for shift in (-1, 1):
         r_alt = fit.r * k / (k + shift)
@@ -408,7 +408,7 @@ STRIP_PERCENTILES = (5, 95)  # a strip's depth: what lies between these percenti
 
 def is_strip(s: np.ndarray, run_m: float) -> bool:
     """Whether a level's abscissae span a tread strip's depth at most."""
-    lo, hi = np.percentile(s, STRIP_PERCENTILES)
+    lo, hi = sorted_percentiles(np.sort(s), STRIP_PERCENTILES)
     return hi - lo <= max_strip_depth_m(run_m)
 
 
@@ -430,7 +430,11 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     j_by_level = j[by_level]
     starts = np.flatnonzero(np.concatenate([[True], j_by_level[1:] != j_by_level[:-1]]))
     levels, counts = j_by_level[starts], np.diff(np.append(starts, len(j_by_level)))
-    s_by_level = s[near[np.lexsort((s[near], j[near]))]]
+    # (the abscissae sorted, then sorted stably by level: the values np.lexsort orders so, in half
+    # its time; the points it might order otherwise lie at one level and abscissa)
+    s_near = s[near]
+    by_s = np.argsort(s_near)
+    s_by_level = s_near[by_s[np.argsort(j[near][by_s], kind="stable")]]
     big = counts >= min_points
     levels, starts, counts = levels[big], starts[big], counts[big]
     lo, hi, nosing = (run_percentiles(s_by_level, starts, counts, q) for q in (*STRIP_PERCENTILES, 2))
@@ -515,6 +519,7 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
     # weights of one (the weighted points' with weights of 0 and 1 alone) leave every product and
     # sum of them as it is: they are left out
     ones = points.unit
+    unmoved = False  # whether the last step left the lattice where it was, to the last bit
     for _ in range(10):
         if not _plausible(r, t, cfg):
             return None
@@ -570,12 +575,14 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
         else:
             new_t = t * new_r / r
         converged = abs(new_r - r) < 1e-4 and abs(new_t - t) < 1e-4 and abs(new_a - a) < 1e-4
+        unmoved = (new_a, new_t, new_r) == (a, t, r)
         a, t, r = new_a, new_t, new_r
         if converged:
             break
     if not _plausible(r, t, cfg):
         return None
-    on_tread, tread_j, on_riser, _ = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
+    if not unmoved:  # (a lattice that did not move has its elements assigned already)
+        on_tread, tread_j, on_riser, _ = _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view)
     tread_w = np.where(on_tread, tread_j, NONE).astype(np.int64)
     score = None
     if not risers_in_view:

@@ -96,7 +96,8 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         normal_g, d_g, on_floor = floor
         # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
         # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
-        floor_h = float(np.median(g_pts[:, 2][on_floor]))  # the column, then its rows: twice as fast as both at once
+        # (the column, then its rows: twice as fast as both at once)
+        floor_h = float(geo.sorted_median(np.sort(g_pts[:, 2][on_floor])))
         n_c = R.T @ normal_g
         floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
 
@@ -738,7 +739,7 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
     on_levels = _one_of(tj, levels)
     if not on_levels.any():
         return 0.0
-    lat_lo, lat_hi = np.percentile(lat[on_levels], [2, 98])
+    lat_lo, lat_hi = geo.sorted_percentiles(np.sort(lat[on_levels]), [2, 98])
     clear = interior & (lat > lat_lo + SIDE_CLEARANCE_M) & (lat < lat_hi - SIDE_CLEARANCE_M)
     cell, n_cells = geo.cell_ids(np.column_stack([s, lat]), WALL_CELL_M)
     cells = walled = 0
@@ -771,10 +772,14 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         if len(rows) < 10:
             continue
         in_slice = q[rows]
-        c = in_slice - in_slice.mean(axis=0)
+        c = in_slice - geo.column_means(in_slice)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
-        minor, major = (np.ptp(geo.sorted_percentiles(column, [5, 95])) for column in np.sort(c @ evecs, axis=0).T)
+        # the 5th and 95th percentiles along both axes at once, from the two axes' sorted coordinates end to end
+        count = len(rows)
+        ends = geo.run_percentiles(np.sort((c @ evecs).T, axis=1).ravel(), np.array([0, 0, count, count]),
+                                   np.full(4, count), np.array([5.0, 95.0, 5.0, 95.0]))
+        minor, major = ends[1] - ends[0], ends[3] - ends[2]
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
             n += len(rows)
@@ -841,13 +846,13 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     behind nosing 0, a run of 27 cm)."""
     if a <= 0.0 or len(lat_steps) < 10:
         return False
-    lat_lo, lat_hi = np.percentile(lat_steps, [5, 95])
+    lat_lo, lat_hi = geo.sorted_percentiles(np.sort(lat_steps), [5, 95])
     lat = geo.rows_times(g_pts[:, :2], np.array([-d[1], d[0]]))
     s = geo.rows_times(g_pts[:, :2], d)
     level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
-    front_edge = float(np.percentile(s[level], 2))
+    front_edge = float(geo.sorted_percentiles(np.sort(s[level]), 2)[0])
     return is_strip(s[level], t) and -TREAD_EDGE_AHEAD * t <= front_edge - a <= TREAD_EDGE_BEHIND * t
 
 
@@ -917,7 +922,7 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
             continue
         first = _nearest_face(rel, near)
         if len(first) >= 30 and np.ptp(s_sel[first]) >= 0.5 * (s_span[1] - s_span[0]):
-            face = float(np.median(rel[first]))
+            face = float(geo.sorted_median(np.sort(rel[first])))
             if face > 0.0:
                 edges[side] += sign * face
     return edges[0], edges[1]
@@ -929,7 +934,6 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     `overhung` points (weightless, under a rail) count towards a step being seen."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
-    lat = geo.rows_times(p[:, :2], lat_dir)
     a, t, r = fit.a, fit.t, fit.r
     tj, rj = fit.tread_j, fit.riser_j
     min_pts = cfg.min_step_points
@@ -937,24 +941,31 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     countable = (weight > 0) | overhung
     tj_seen = np.where(countable, fit.tread_all, NONE)
     rj_seen = np.where(countable, fit.riser_all, NONE)
-
-    # step j is riser j with the level j above it (the floor is level 0)
-    def level_seen(j):
-        return j == 0 or (tj_seen == j).sum() >= max(min_pts // 2, 3)
-
-    def seen(j):
-        # a riser of its own, or the two levels it joins (seen from above, risers hide)
-        return (rj_seen == j).sum() >= min_pts or (level_seen(j) and level_seen(j - 1)
-                                                    and (tj_seen == j).sum() + (tj_seen == j - 1).sum() >= min_pts)
-
-    # the longest run of seen steps; a robot already on the flight sees it begin above the floor
-    observed = np.concatenate([tj_seen[tj_seen != NONE], rj_seen[rj_seen != NONE]])
+    on_levels, on_risers = tj_seen[tj_seen != NONE], rj_seen[rj_seen != NONE]
+    observed = np.concatenate([on_levels, on_risers])
     observed_at = (tj != NONE) | (rj != NONE)
     if len(observed) == 0:
         return _reject("no step element seen")
+    # the returns seen on each level and riser, counted once rather than by a comparison each time asked
+    j_min, j_max = int(observed.min()), int(observed.max())
+    level_counts, riser_counts = (np.bincount(js - j_min, minlength=j_max - j_min + 1) for js in (on_levels, on_risers))
+
+    def on_level(j):
+        return int(level_counts[j - j_min]) if j_min <= j <= j_max else 0
+
+    # step j is riser j with the level j above it (the floor is level 0)
+    def level_seen(j):
+        return j == 0 or on_level(j) >= max(min_pts // 2, 3)
+
+    def seen(j):
+        # a riser of its own, or the two levels it joins (seen from above, risers hide)
+        on_riser = int(riser_counts[j - j_min]) if j_min <= j <= j_max else 0
+        return on_riser >= min_pts or (level_seen(j) and level_seen(j - 1) and on_level(j) + on_level(j - 1) >= min_pts)
+
+    # the longest run of seen steps; a robot already on the flight sees it begin above the floor
     runs_found = []
-    j = int(observed.min())
-    while j <= int(observed.max()):
+    j = j_min
+    while j <= j_max:
         if seen(j):
             start = j
             while seen(j + 1):
@@ -969,14 +980,14 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     pitched = _is_pitched(R)
     # (ahead of the sensor, at s = 0, below a flight that climbs from there)
     before_flight = pitched and j_hi >= 1 and a + (j_lo - 1) * t > 0.0
-    if (j_lo - 1 >= 1 or before_flight) and (tj_seen == j_lo - 1).sum() >= min_pts:
+    if (j_lo - 1 >= 1 or before_flight) and on_level(j_lo - 1) >= min_pts:
         # a level above the floor stands on a riser, even one hidden under the sensor (a robot
         # pitched on the flight sees the tread before it, not the step below that); so does a
         # level below the floor that a pitched robot sees before the flight's first riser
         j_lo -= 1
         hidden_riser = j_lo
-    elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(g_pts, floor_h, d,
-                                                                                        lat[observed_at], a, t):
+    elif pitched and j_lo == 1 and abs(a + t) <= abs(a + j_hi * t) and _floor_is_a_tread(
+            g_pts, floor_h, d, geo.rows_times(geo.take_rows(p, observed_at)[:, :2], lat_dir), a, t):
         j_lo, hidden_riser = 0, 0
     # the robot starts at the end of the flight nearest to it (the sensor is at s = 0)...
     direction = "up" if abs(a + j_lo * t) <= abs(a + j_hi * t) else "down"
@@ -1084,6 +1095,8 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     # their tilt: there the rise lattice check above is the test
     if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_h=-floor_h if pitched else None):
         return _reject("treads not level or risers not upright")
+    # the offsets across the climb, once the steps pass the tests that need none (most candidates fail one)
+    lat = geo.rows_times(p[:, :2], lat_dir)
     if direction == "up" and _walled_treads(s, lat, h, tj, interior, [j for j in steps if j != 0], r) > MAX_WALLED_TREADS:
         return _reject("returns above and below the treads: vertical sides cut at the levels")
     rise_m = float(np.mean(rises))
