@@ -328,10 +328,9 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
             hq = in_region[members, 2] - floor_h
             centre = q.mean(axis=0)
             uphill = _uphill(q, hq) if ascending else None
-            h_lo, h_hi = np.percentile(hq, [5, 95])
             from_above = (uphill is not None and floor_reach_m is not None and uphill @ centre < 0
-                          and float(np.percentile(np.hypot(q[:, 0], q[:, 1]), 10)) < floor_reach_m
-                          and h_hi - h_lo >= cfg.min_steps * cfg.rise_min_m)
+                          and np.ptp(geo.sorted_percentiles(np.sort(hq), [5, 95])) >= cfg.min_steps * cfg.rise_min_m
+                          and geo.sorted_percentiles(np.sort(np.hypot(q[:, 0], q[:, 1])), 10)[0] < floor_reach_m)
             if uphill is not None:
                 axes = [uphill]
             else:
@@ -439,7 +438,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     floor_reach = None
     if R[2, 2] > np.cos(np.radians(cfg.slope_min_deg)):
         floor_xy = geo.take_rows(g_pts, np.flatnonzero(on_floor))[:, :2]
-        floor_reach = float(np.percentile(np.hypot(floor_xy[:, 0], floor_xy[:, 1]), 10))
+        floor_reach = float(geo.sorted_percentiles(np.sort(np.hypot(floor_xy[:, 0], floor_xy[:, 1])), 10)[0])
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg, floor_reach)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
