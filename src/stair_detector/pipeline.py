@@ -351,6 +351,9 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
 
 
 MAX_SEEDS = 8
+# a second fit of a seed whose first failed is a second guess: it must be clearly confident (the
+# one false flight such fits gave on 1,560 clouds, a lattice 39 deg across a flight, had 0.50)
+RETRY_MIN_CONFIDENCE = 0.55
 # std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
@@ -623,6 +626,15 @@ def _tall_structures(p: np.ndarray) -> tuple:
 def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_box, R, config):
     stair, fit = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box,
                           (s_box[0] - 1.5, s_box[1] + 3.0), R, config)
+    if stair is None and s_box[1] < 0.0:
+        # a flight that climbs toward the sensor goes down away from it, to the floor below, which in
+        # a box reaching 1.5 m past the seed's far end can hold several times the treads' returns
+        # and swamp the fit (HDL-32E 2001: 361 returns on 1.2 m of floor, 30 to 60 on each tread
+        # strip): again, in a box that ends half a metre past that end, along the seed's direction
+        stair, fit = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box,
+                              (s_box[0] - 0.5, s_box[1] + 3.0), R, config, keep_direction=True)
+        if stair is not None and stair[1].confidence < RETRY_MIN_CONFIDENCE:
+            stair = None
     if stair is None or stair[1].direction != "down" or len(stair[2]) == 0:
         return stair
     # a descending flight drops away from the sensor, where its far treads hold few returns and
@@ -649,9 +661,10 @@ def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_
 
 
 def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box, s_range, R, config,
-             lattice=None):
+             lattice=None, keep_direction=False):
     """(_measure's result or None, the profile fit or None) of the candidates (at candidate_pts) in a box
-    along d; with `lattice` (a, t, r) along d, that lattice is refined and d is kept."""
+    along d; with `lattice` (a, t, r) along d, that lattice is refined and d is kept; with
+    `keep_direction`, d is kept and the lattice fitted afresh."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
     idx, p = candidates, candidate_pts
@@ -674,7 +687,7 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     weight = np.where(is_tall[idx], 0.0, 1.0)
     # a flight below the robot's level goes down from it, and turns its risers away from the sensor
     risers_in_view = weight[h > 0.05].sum() >= weight[h < -0.05].sum()
-    if lattice is None:
+    if lattice is None and not keep_direction:
         d = _climb_direction(p[:, :2], h, weight, d, risers_in_view, cfg)
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02

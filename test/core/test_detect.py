@@ -155,6 +155,23 @@ def test_descending_flight_whose_landing_is_out_of_view(seed):
     assert floor_h < landing_h - truth.rise_m * stair.steps
 
 
+# HDL-32E 2001, 6101, 9071 and URG 10106 (seed sets 2000 to 10000): seen from the landing, each tread
+# is a strip of a few dozen returns, and the floor below, in the first fit's box reaching 1.5 m past
+# the seed's far end, held several times their returns and swamped the lattice. A second fit in a
+# box ending half a metre past that end finds each flight, every step counted
+@pytest.mark.parametrize("seed, sensor, climb_tol_deg", [(2001, "hdl32e", 5), (6101, "hdl32e", 5),
+                                                          (9071, "hdl32e", 11), (10106, "urg04lx", 5)])
+def test_descending_flight_not_swamped_by_the_floor_below(seed, sensor, climb_tol_deg):
+    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    for key, tol in TOL.items():
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= tol, (key, getattr(stair, key), getattr(truth, key))
+    # (9071: the seed's direction, 10 deg off, is kept; the rise and run come out within 2 mm)
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(climb_tol_deg))
+
+
 # the benchmark's pitched tilting-laser scenes 17 (a sliver of the tread below the level taken for
 # the floor, before the first riser seen) and 27 (that level is itself a tread strip ahead of the
 # sensor): each tread stands on a riser hidden under the sensor, and the robot must climb it
