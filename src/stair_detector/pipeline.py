@@ -285,8 +285,8 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
     """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand.
 
     Ascending flights climb away from the sensor, descending ones toward it. But returns that rise
-    from the floor toward the sensor, several rises high and seen nearer than the floor
-    (`floor_reach_m` from the sensor's vertical; None for a robot that may stand on a flight),
+    from the floor toward the sensor, several rises high and seen nearer than the floor (`floor_reach_m`
+    from the sensor's vertical; None for a robot that may stand on a flight) but not beside the robot,
     are a flight seen from above its top: the landing the robot stands on lies in the lidar's
     blind zone, out of view, and the level found is the floor below (HDL-32E 2071, 10011).
     """
@@ -330,7 +330,8 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
             uphill = _uphill(q, hq) if ascending else None
             from_above = (uphill is not None and floor_reach_m is not None and uphill @ centre < 0
                           and np.ptp(geo.sorted_percentiles(np.sort(hq), [5, 95])) >= cfg.min_steps * cfg.rise_min_m
-                          and geo.sorted_percentiles(np.sort(np.hypot(q[:, 0], q[:, 1])), 10)[0] < floor_reach_m)
+                          and FROM_ABOVE_MIN_REACH_M <= geo.sorted_percentiles(np.sort(np.hypot(q[:, 0], q[:, 1])), 10)[0]
+                          < floor_reach_m)
             if uphill is not None:
                 axes = [uphill]
             else:
@@ -351,6 +352,10 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
 
 
 MAX_SEEDS = 8
+# a flight seen from above its top, its landing out of view, lies beyond the lidar's blind zone; what
+# rises within this of the sensor's vertical is the robot's own surroundings (a handrail beside a
+# tilting laser on a landing, URG 20026: 0.41 m, whose box fitted 1.10 m of a 1.88 m flight)
+FROM_ABOVE_MIN_REACH_M = 0.6
 # a second fit of a seed whose first failed is a second guess: it must be clearly confident (the
 # one false flight such fits gave on 1,560 clouds, a lattice 39 deg across a flight, had 0.50)
 RETRY_MIN_CONFIDENCE = 0.55
