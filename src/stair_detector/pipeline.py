@@ -284,11 +284,9 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
 def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Optional[float]) -> list:
     """(climb direction xy, (lat_lo, lat_hi), (s_lo, s_hi)) boxes where a flight may stand.
 
-    Ascending flights climb away from the sensor, descending ones toward it. But returns that rise
-    from the floor toward the sensor, several rises high and seen nearer than the floor (`floor_reach_m`
-    from the sensor's vertical; None for a robot that may stand on a flight) but not beside the robot,
-    are a flight seen from above its top: the landing the robot stands on lies in the lidar's
-    blind zone, out of view, and the level found is the floor below (HDL-32E 2071, 10011).
+    Ascending flights climb away from the sensor, descending ones toward it, unless
+    `_rises_from_beyond_view`. `floor_reach_m`: how near the sensor's vertical the floor's returns
+    come, None for a robot that may stand on a flight.
     """
     seeds = []
     sin_v = np.sin(np.radians(cfg.vertical_tolerance_deg))
@@ -328,10 +326,7 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
             hq = in_region[members, 2] - floor_h
             centre = q.mean(axis=0)
             uphill = _uphill(q, hq) if ascending else None
-            from_above = (uphill is not None and floor_reach_m is not None and uphill @ centre < 0
-                          and np.ptp(geo.sorted_percentiles(np.sort(hq), [5, 95])) >= cfg.min_steps * cfg.rise_min_m
-                          and FROM_ABOVE_MIN_REACH_M <= geo.sorted_percentiles(np.sort(np.hypot(q[:, 0], q[:, 1])), 10)[0]
-                          < floor_reach_m)
+            from_above = uphill is not None and _rises_from_beyond_view(q, hq, centre, uphill, floor_reach_m, cfg)
             if uphill is not None:
                 axes = [uphill]
             else:
@@ -349,6 +344,24 @@ def _direction_seeds(g_pts, g_nrm, candidates, floor_h, cfg, floor_reach_m: Opti
     # the best supported first; a flight is rarely found from the twentieth guess
     seeds.sort(key=lambda seed: -seed[3])
     return [seed[:3] for seed in seeds[:MAX_SEEDS]]
+
+
+def _rises_from_beyond_view(xy: np.ndarray, h: np.ndarray, centre: np.ndarray, uphill: np.ndarray,
+                            floor_reach_m: Optional[float], cfg) -> bool:
+    """Whether returns above the floor (at xy, centred on `centre`, h above it) that rise along
+    `uphill` are a flight seen from above its top.
+
+    They rise toward the sensor, several rises high, seen nearer than the floor itself but not beside
+    the robot: the landing the robot stands on lies in the lidar's blind zone, out of view, and the
+    level found is the floor below the flight (HDL-32E 2071, 10011).
+    """
+    if floor_reach_m is None or uphill @ centre >= 0:
+        return False
+    h_lo, h_hi = geo.sorted_percentiles(np.sort(h), [5, 95])
+    if h_hi - h_lo < cfg.min_steps * cfg.rise_min_m:
+        return False
+    near = geo.sorted_percentiles(np.sort(np.hypot(xy[:, 0], xy[:, 1])), 10)[0]
+    return FROM_ABOVE_MIN_REACH_M <= near < floor_reach_m
 
 
 MAX_SEEDS = 8
