@@ -1075,6 +1075,11 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
             levels.append(level_height(j - 1))
         step_members.append((tj == j) | (rj == j))
         step_extent.append((fit.tread_all == j) | (fit.riser_all == j))
+    if direction == "down" and min(steps) >= 1 and floor_h + levels[0][0] >= 0.0:
+        # a flight above the floor that goes down from the robot is one seen from above its top:
+        # its top lies below the sensor (lattices up a wall or a handrail to above it: URG 21019,
+        # HDL-32E 16081)
+        return _reject("going down from above the sensor")
     rises = [abs(levels[i + 1][0] - levels[i][0]) for i in range(len(steps))]
     runs = [abs(nosings[i + 1][0] - nosings[i][0]) for i in range(len(steps) - 1)]
 

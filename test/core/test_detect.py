@@ -165,6 +165,21 @@ def test_handrail_beside_the_robot_is_no_flight_seen_from_above():
     assert (stair.railing_left, stair.railing_right) == (frame.truth.railing_left, frame.truth.railing_right)
 
 
+# URG 11005 (an ascending flight's scene), 20046 (descending) and 21019 (a room), HDL-32E 16081
+# (descending, none of its steps in view): lattices fitted up a wall or a handrail from the floor
+# toward the sensor were reported going down, their tops above the sensor. A flight going down
+# from the robot's level lies below the sensor
+@pytest.mark.parametrize("kind, seed, sensor", [("ascending", 11005, "urg04lx"), ("descending", 20046, "urg04lx"),
+                                                ("room", 21019, "urg04lx"), ("descending", 16081, "hdl32e")])
+def test_no_flight_goes_down_from_above_the_sensor(kind, seed, sensor):
+    frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
+    result = detect(frame.points, Config(seed=seed))
+    up = np.asarray(frame.truth.up)
+    for stair in result.staircases:
+        if stair.direction == "down":
+            assert np.asarray(stair.first_nosing_left) @ up < 0 and np.asarray(stair.first_nosing_right) @ up < 0
+
+
 # HDL-32E 2001, 6101, 9071 and URG 10106 (seed sets 2000 to 10000): seen from the landing, each tread
 # is a strip of a few dozen returns, and the floor below, in the first fit's box reaching 1.5 m past
 # the seed's far end, held several times their returns and swamped the lattice. A second fit in a
