@@ -78,15 +78,16 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
             g_pts = geo.rows_times(pts, R.T)
     g_nrm = geo.rows_times(normals, R.T)
     pitched = _is_pitched(R)
-    floor = _find_floor(g_pts, g_nrm, config, below_m=0.15, pitched=pitched)
+    level_ground = _on_level_ground(R, config.stairs)
+    floor = _find_floor(g_pts, g_nrm, config, below_m=0.15, pitched=pitched, level_ground=level_ground)
     if floor is None:
         # a tilting laser's base frame sits a few centimetres above the robot's footprint, and a
         # robot pitched on a flight may see no level lower than the tread ahead
-        floor = _find_floor(g_pts, g_nrm, config, below_m=0.05, pitched=pitched)
+        floor = _find_floor(g_pts, g_nrm, config, below_m=0.05, pitched=pitched, level_ground=level_ground)
     if floor is None and pitched:
         # a tilting laser pitched on a flight may see no level below it: the level nearest in view
         # (a tread ahead) stands in for the floor
-        floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0, pitched=pitched)
+        floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0, pitched=pitched, level_ground=level_ground)
     timer.lap("floor")
 
     floor_result = None
@@ -199,7 +200,8 @@ def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: 
     return levels
 
 
-def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float, pitched: bool):
+def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float, pitched: bool,
+                level_ground: bool):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
 
     Among the horizontal levels at least `below_m` below the sensor, that is the one seen nearest
@@ -224,9 +226,11 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     by_normals = sel.sum() >= fc.min_points
     levels = _levels_in_view(g_pts, z, np.flatnonzero(sel if by_normals else below), below_m, share,
                              fc.min_points)
-    if not levels and by_normals:
+    if not levels and by_normals and level_ground:
         # a far floor seen one lidar ring at a time gets normals off by more than the tolerance
-        # (HDL-32E 7061: 30 of its 6140 returns face up), but facing up more than sideways
+        # (HDL-32E 7061: 30 of its 6140 returns face up), but facing up more than sideways. Not for
+        # a robot that may stand on a flight: the floor below it is no floor of its own, and the
+        # tread it stands on is found next (URG 18077)
         levels = _levels_in_view(g_pts, z, np.flatnonzero(below & (g_nrm[:, 2] > 0.5)), below_m, share,
                                  fc.min_points)
     level, best_reach, best_count = None, np.inf, 0
@@ -454,10 +458,10 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
         return []  # nothing stands off the floor
     candidate_pts = geo.take_rows(g_pts, candidates)  # gathered once for the tall cells and every seed's box
     tall, cells = _tall_structures(candidate_pts)
-    # a robot tilted as steeply as a flight may stand on one, and sees the steps it has climbed
-    # behind it rise toward it from the floor
+    # a robot that may stand on a flight sees the steps it has climbed behind it rise toward it
+    # from the floor
     floor_reach = None
-    if R[2, 2] > np.cos(np.radians(cfg.slope_min_deg)):
+    if _on_level_ground(R, cfg):
         floor_xy = geo.take_rows(g_pts, np.flatnonzero(on_floor))[:, :2]
         floor_reach = float(geo.sorted_percentiles(np.sort(np.hypot(floor_xy[:, 0], floor_xy[:, 1])), 10)[0])
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg, floor_reach)
@@ -861,6 +865,11 @@ def _one_nosing_off(runs: list, i: int, t: float, max_deviation_m: float) -> boo
     limit = NOSING_SHIFT_FACTOR * max_deviation_m
     return any(0 <= j < len(runs) and abs(runs[i] + runs[j] - 2.0 * t) <= max_deviation_m
                and abs(runs[i] - t) <= limit and abs(runs[j] - t) <= limit for j in (i - 1, i + 1))
+
+
+def _on_level_ground(R: np.ndarray, cfg) -> bool:
+    """Whether the robot is tilted less than any accepted flight (slope_min_deg): it stands on no flight."""
+    return bool(R[2, 2] > np.cos(np.radians(cfg.slope_min_deg)))
 
 
 def _is_pitched(R: np.ndarray) -> bool:

@@ -165,6 +165,21 @@ def test_handrail_beside_the_robot_is_no_flight_seen_from_above():
     assert (stair.railing_left, stair.railing_right) == (frame.truth.railing_left, frame.truth.railing_right)
 
 
+# URG 18077 (seed set 18000): a tilting laser pitched on a flight sees no level below it; the far
+# floor searched among the returns facing up by more than 60 deg (for a lidar on a landing whose
+# far floor's normals are poor) was taken for its floor, and the flight ahead was lost. It stands
+# on the tread found next, and the flight is found where it is. (Its rise comes out 0.247 m for
+# 0.176, as before the fallback: the lattice is wrong there, and the test does not ask for it.)
+def test_robot_on_a_flight_takes_no_far_floor_for_its_own():
+    frame = simulate(random_scene("pitched", 18077, "urg04lx"), "urg04lx", 18077)
+    stair = _best(detect(frame.points, Config(seed=18077)))
+    assert stair.direction == "up" and stair.steps == frame.truth.steps_visible
+    # its first nosing is one of the flight's, within centimetres
+    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
+    nosings = [0.5 * (np.array(a) + np.array(b)) for a, b in frame.truth.nosings]
+    assert min(np.linalg.norm(first - n) for n in nosings) < 0.05
+
+
 # URG 11005 (an ascending flight's scene), 20046 (descending) and 21019 (a room), HDL-32E 16081
 # (descending, none of its steps in view): lattices fitted up a wall or a handrail from the floor
 # toward the sensor were reported going down, their tops above the sensor. A flight going down
