@@ -652,7 +652,9 @@ def _fit_seed(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_
         # a flight that climbs toward the sensor goes down away from it, to the floor below, which in
         # a box reaching 1.5 m past the seed's far end can hold several times the treads' returns
         # and swamp the fit (HDL-32E 2001: 361 returns on 1.2 m of floor, 30 to 60 on each tread
-        # strip): again, in a box that ends half a metre past that end, along the seed's direction
+        # strip): again, in a box that ends half a metre past that end, along the seed's own
+        # direction (refined on the box it can turn off the flight: HDL-32E 6101 and URG 10106,
+        # with next to nothing past that end, are found by the kept direction alone)
         stair, fit = _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h, d, lat_box,
                               (s_box[0] - 0.5, s_box[1] + 3.0), R, config, keep_direction=True)
         if stair is not None and stair[1].confidence < RETRY_MIN_CONFIDENCE:

@@ -197,8 +197,10 @@ def test_no_flight_goes_down_from_above_the_sensor(kind, seed, sensor):
 
 # HDL-32E 2001, 6101, 9071 and URG 10106 (seed sets 2000 to 10000): seen from the landing, each tread
 # is a strip of a few dozen returns, and the floor below, in the first fit's box reaching 1.5 m past
-# the seed's far end, held several times their returns and swamped the lattice. A second fit in a
-# box ending half a metre past that end finds each flight, every step counted
+# the seed's far end, held several times their returns and swamped the lattice (2001: 401 weighted
+# returns there; 9071: 186). A second fit in a box ending half a metre past that end, along the
+# seed's own direction, finds each flight, every step counted; 6101 and 10106 hold next to nothing
+# past that end and are found by the seed's direction alone (refined on the box, it turned away)
 @pytest.mark.parametrize("seed, sensor, climb_tol_deg", [(2001, "hdl32e", 5), (6101, "hdl32e", 5),
                                                           (9071, "hdl32e", 11), (10106, "urg04lx", 5)])
 def test_descending_flight_not_swamped_by_the_floor_below(seed, sensor, climb_tol_deg):
