@@ -991,8 +991,11 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     j_min, j_max = int(observed.min()), int(observed.max())
     level_counts, riser_counts = (np.bincount(js - j_min, minlength=j_max - j_min + 1) for js in (on_levels, on_risers))
 
+    def returns_on(counts, j):
+        return int(counts[j - j_min]) if j_min <= j <= j_max else 0
+
     def on_level(j):
-        return int(level_counts[j - j_min]) if j_min <= j <= j_max else 0
+        return returns_on(level_counts, j)
 
     # step j is riser j with the level j above it (the floor is level 0)
     def level_seen(j):
@@ -1000,8 +1003,8 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
 
     def seen(j):
         # a riser of its own, or the two levels it joins (seen from above, risers hide)
-        on_riser = int(riser_counts[j - j_min]) if j_min <= j <= j_max else 0
-        return on_riser >= min_pts or (level_seen(j) and level_seen(j - 1) and on_level(j) + on_level(j - 1) >= min_pts)
+        return returns_on(riser_counts, j) >= min_pts or (level_seen(j) and level_seen(j - 1)
+                                                         and on_level(j) + on_level(j - 1) >= min_pts)
 
     # the longest run of seen steps; a robot already on the flight sees it begin above the floor
     runs_found = []
