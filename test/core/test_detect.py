@@ -22,6 +22,12 @@ def _up_error_deg(result, truth) -> float:
     return float(np.degrees(np.arccos(np.clip(np.dot(result.up, truth.up), -1, 1))))
 
 
+def _first_nosing_off_m(stair, truth) -> float:
+    """How far the midpoint of the stair's first nosing lies from the nearest truth nosing's midpoint."""
+    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
+    return min(float(np.linalg.norm(first - 0.5 * (np.array(a) + np.array(b)))) for a, b in truth.nosings)
+
+
 def _check(stair, truth, steps_slack=1):
     assert stair.direction == truth.direction
     for key, tol in TOL.items():
@@ -144,9 +150,7 @@ def test_descending_flight_whose_landing_is_out_of_view(seed):
     # ring arcs seen from above lean toward the sensor (2071: 5.3 deg off)
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(6))
     # the first nosing reported is the first one in view, on the flight (2071: 12 cm off it)
-    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
-    nosings = [0.5 * (np.array(a) + np.array(b)) for a, b in truth.nosings]
-    assert min(np.linalg.norm(first - n) for n in nosings) < 0.15
+    assert _first_nosing_off_m(stair, truth) < 0.15
     # ring arcs need not reach the flight's sides (2071 and 13021 are 0.2 and 0.4 m short)
     assert 0.5 <= stair.width_m <= truth.width_m + TOL["width_m"]
     # the floor found is the one below the flight, not the landing out of view
@@ -175,9 +179,7 @@ def test_robot_on_a_flight_takes_no_far_floor_for_its_own():
     stair = _best(detect(frame.points, Config(seed=18077)))
     assert stair.direction == "up" and stair.steps == frame.truth.steps_visible
     # its first nosing is one of the flight's, within centimetres
-    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
-    nosings = [0.5 * (np.array(a) + np.array(b)) for a, b in frame.truth.nosings]
-    assert min(np.linalg.norm(first - n) for n in nosings) < 0.05
+    assert _first_nosing_off_m(stair, frame.truth) < 0.05
 
 
 # URG 11005 (an ascending flight's scene), 20046 (descending) and 21019 (a room), HDL-32E 16081
