@@ -745,24 +745,42 @@ def _pooled_slope(x: np.ndarray, y: np.ndarray, groups: np.ndarray, keep: list) 
     return num / den if den > 0.01 else 0.0
 
 
-def _steps_are_flat(s, h, tj, rj, steps, sensor_h: Optional[float], max_tread_deg: float = 5.0,
+def _steps_are_flat(s, h, tj, rj, steps, sensor_height_m: float, pitched: bool, max_tread_deg: float = 5.0,
                     max_riser_deg: float = 20.0) -> bool:
     """Treads level along the climb and risers upright: what tells steps from a ramp.
 
-    Seen from below by a robot pitched on the flight (its sensor `sensor_h` above the floor; None
-    when not pitched) the treads are only grazed, and their few returns smear along the beams, a
-    few degrees off level; the risers then hold the returns, and stand upright. From a robot on
-    the floor, a box's side beside a ramp does too (URG 1088).
+    s and h are measured from the sensor's vertical and from the floor, the sensor
+    `sensor_height_m` above it. A return's range error moves it along its beam: a lidar's treads
+    seen a few degrees below the sensor smear down and away at the beams' slope, and tilt between
+    level and that slope (HDL-32E 2100 and 16040: 6 to 9 deg, three to four metres out). Only
+    steps that rise from the floor (step 1 first) are given that allowance: a tread seen as one
+    such ring arc says nothing of its own tilt, and box tops lined up at a lattice's levels above
+    the floor pass for treads (HDL-32E 19000: three box tops 0.34 to 0.51 m up, each one arc 8 cm
+    deep).
+
+    Seen from below by a robot pitched on the flight the treads are only grazed, and their few
+    returns smear along the beams, a few degrees off level; the risers then hold the returns, and
+    stand upright. From a robot on the floor, a box's side beside a ramp does too (URG 1088).
     """
     riser_slope = abs(_pooled_slope(h, s, rj, steps))
-    if abs(_pooled_slope(s, h, tj, steps)) <= np.tan(np.radians(max_tread_deg)):
-        return riser_slope <= np.tan(np.radians(max_riser_deg))
     on_treads, on_risers = _one_of(tj, steps), _one_of(rj, steps)
-    grazed = sensor_h is not None and on_treads.any() and geo.sorted_median(np.sort(h[on_treads])) > sensor_h
+    beam_slope = 0.0
+    if on_treads.any() and steps[0] == 1:
+        s_t = s[on_treads]
+        s_t = np.where(s_t >= 0.0, np.maximum(s_t, 0.1), np.minimum(s_t, -0.1))  # (a tread under the sensor)
+        beam_slope = float(geo.sorted_median(np.sort((h[on_treads] - sensor_height_m) / s_t)))
+    beam_slope = float(np.clip(beam_slope, -MAX_BEAM_SMEAR_SLOPE, MAX_BEAM_SMEAR_SLOPE))
+    tread_slope, allowance = _pooled_slope(s, h, tj, steps), np.tan(np.radians(max_tread_deg))
+    if min(beam_slope, 0.0) - allowance <= tread_slope <= max(beam_slope, 0.0) + allowance:
+        return riser_slope <= np.tan(np.radians(max_riser_deg))
+    grazed = pitched and on_treads.any() and geo.sorted_median(np.sort(h[on_treads])) > sensor_height_m
     return (grazed and on_risers.sum() >= RISERS_OVER_GRAZED_TREADS * on_treads.sum()
             and riser_slope <= np.tan(np.radians(UPRIGHT_DEG)))
 
 
+# the beams' slope allowed for at most: treads seen more steeply lie near, where their returns cover
+# their depth and their slope is their own (a ramp's must not pass for smear)
+MAX_BEAM_SMEAR_SLOPE = float(np.tan(np.radians(15.0)))
 RISERS_OVER_GRAZED_TREADS = 4.0  # risers holding this many times the treads' returns decide alone
 UPRIGHT_DEG = 5.0  # ... when they stand this close to upright
 
@@ -1142,7 +1160,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     # a ramp fits a fine staircase within the tolerances, but its treads are not level. Seen from
     # above a flight shows treads only, as ring arcs whose spread along the climb says little of
     # their tilt: there the rise lattice check above is the test
-    if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_h=-floor_h if pitched else None):
+    if direction == "up" and not _steps_are_flat(s, h, tj, rj, steps, sensor_height_m=-floor_h, pitched=pitched):
         return _reject("treads not level or risers not upright")
     # the offsets across the climb, once the steps pass the tests that need none (most candidates fail one)
     lat = geo.rows_times(p[:, :2], lat_dir)

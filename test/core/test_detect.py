@@ -664,3 +664,29 @@ def test_alias_of_a_flight_seen_by_its_risers_alone():
     stair = _best(detect(frame.points, Config(seed=seed)))
     assert stair.steps == frame.truth.steps_visible, stair.steps
     assert abs(stair.rise_m - frame.truth.rise_m) < 0.005, (stair.rise_m, frame.truth.rise_m)
+
+
+# the benchmark's HDL-32E 2100 and 16040: three to four metres out, each tread's ring arc smears along
+# the beams (range noise), and its returns tilt 6 to 9 deg down away from the sensor; the treads were
+# taken for a ramp's. 2100's treads show no return inside their depth, and its rise comes from the
+# lattice alone: 0.19 m for 0.161, left open
+@pytest.mark.parametrize("seed", [2100, 16040])
+def test_far_treads_smeared_along_the_beams_are_level(seed):
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "up" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    for key in ("run_m", "width_m") if seed == 2100 else TOL:
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(5))
+
+
+# ... but only for steps that rise from the floor: in HDL-32E 19000, three box tops 0.34 to 0.51 m up
+# behind the robot, each one ring arc 8 cm deep, line up at the levels of a lattice of 0.085 m rises,
+# and their smear would pass them for treads
+def test_box_tops_above_the_floor_are_not_given_the_smear_allowance():
+    seed = 19000
+    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert len(result.staircases) == 1, [(s.direction, s.steps, round(s.rise_m, 3)) for s in result.staircases]
+    assert np.dot(result.staircases[0].climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
