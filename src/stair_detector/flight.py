@@ -435,12 +435,24 @@ def _tread_strips(s: np.ndarray, h: np.ndarray, weight: np.ndarray, r: float, t:
     s_near = s[near]
     by_s = np.argsort(s_near)
     s_by_level = s_near[by_s[np.argsort(j[near][by_s], kind="stable")]]
-    big = counts >= min_points
+    big = np.flatnonzero(counts >= min_points)
+    rank = np.repeat(np.arange(len(starts)), counts)  # each point's level run, for a search within runs
     levels, starts, counts = levels[big], starts[big], counts[big]
-    lo, hi, nosing = (run_percentiles(s_by_level, starts, counts, q) for q in (*STRIP_PERCENTILES, 2))
-    strip = hi - lo <= max_strip_depth_m(t)
+    lo, hi, middle = (run_percentiles(s_by_level, starts, counts, q) for q in (*STRIP_PERCENTILES, 50))
+    depth = max_strip_depth_m(t)
+    strip = hi - lo <= depth
+    # the nosing: the strip's edge toward the level below, of the returns within a strip's depth of
+    # its middle (a few returns of clutter at the level's height elsewhere in the box would be its
+    # 2nd percentile: URG 56, 3 of 119 returns 2 m off)
+    keys = rank * _RUN_KEY_M + s_by_level
+    core_lo = np.searchsorted(keys, big * _RUN_KEY_M + middle - depth, "left")
+    core_hi = np.searchsorted(keys, big * _RUN_KEY_M + middle + depth, "right")
+    nosing = run_percentiles(s_by_level, core_lo, core_hi - core_lo, 2)
     return [(int(level), float(edge), float(weight[by_level[start:start + count]].sum()))
             for level, edge, start, count in zip(levels[strip], nosing[strip], starts[strip], counts[strip])]
+
+
+_RUN_KEY_M = 1.0e4  # runs of abscissae set apart by this much in one sorted key: far more than any box
 
 
 def _unbroken_weight(strips: list) -> float:

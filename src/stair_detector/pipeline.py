@@ -810,6 +810,9 @@ def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:
     return walled / cells if cells else 0.0
 
 
+STRIP_SLICE_REACH_M = 1.2  # a tread's returns in a height slice lie this near its middle (half a wide flight's width)
+
+
 def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optional[np.ndarray]:
     """The climb direction of a flight seen from above, along which its tread strips are thinnest.
 
@@ -826,17 +829,23 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         if len(rows) < 10:
             continue
         in_slice = q[rows]
+        # a handrail sloping down beside the flight, or a wall's ring arc, crosses the slice's height
+        # metres from the tread and would tilt its axes (HDL-32E 3101: the climb 27 deg off)
+        middle = np.median(in_slice, axis=0)
+        in_slice = in_slice[np.hypot(in_slice[:, 0] - middle[0], in_slice[:, 1] - middle[1]) <= STRIP_SLICE_REACH_M]
+        if len(in_slice) < 10:
+            continue
         c = in_slice - geo.column_means(in_slice)
         scatter = c.T @ c
         _, evecs = np.linalg.eigh(scatter)
         # the 5th and 95th percentiles along both axes at once, from the two axes' sorted coordinates end to end
-        count = len(rows)
+        count = len(in_slice)
         ends = geo.run_percentiles(np.sort((c @ evecs).T, axis=1).ravel(), np.array([0, 0, count, count]),
                                    np.full(4, count), np.array([5.0, 95.0, 5.0, 95.0]))
         minor, major = ends[1] - ends[0], ends[3] - ends[2]
         if minor <= max_strip_depth_m(max_run_m) and major >= 2.0 * minor:
             pooled += scatter
-            n += len(rows)
+            n += count
     if n < 30:
         return None
     return np.linalg.eigh(pooled)[1][:, 0]

@@ -690,3 +690,21 @@ def test_box_tops_above_the_floor_are_not_given_the_smear_allowance():
     result = detect(frame.points, Config(seed=seed))
     assert len(result.staircases) == 1, [(s.direction, s.steps, round(s.rise_m, 3)) for s in result.staircases]
     assert np.dot(result.staircases[0].climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
+
+
+# seen from above, each tread is a strip of returns at its level, and whatever else crosses that height
+# in the box (a handrail sloping down beside the flight, a wall's ring arc) lies there too, metres off:
+# a few such returns were the strip's nosing edge (URG 56: 3 of 119, 2 m off) and tilted the thin
+# height slices whose scatter gives the climb direction (HDL-32E 3101: 27 deg off, 7 of 12 steps).
+# Nosings come from the returns within a strip's depth of its middle, slices are cut to 1.2 m about
+# theirs
+@pytest.mark.parametrize("seed, sensor", [(56, "urg04lx"), (7006, "urg04lx"), (3101, "hdl32e"), (10041, "hdl32e"),
+                                          (12051, "hdl32e")])
+def test_descending_tread_strips_clear_of_clutter_at_their_heights(seed, sensor):
+    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "down" and abs(stair.steps - truth.steps_visible) <= 2, (stair.direction, stair.steps)
+    for key in ("rise_m", "run_m", "slope_deg"):
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(3))
