@@ -232,11 +232,15 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         starts = [(float(np.clip(r_try / tan_a, cfg.run_min_m, cfg.run_max_m)), r_try) for r_try in rises]
     runs = _run_candidates(s, weight, cfg)
     starts += [(t_try, t_try * tan_a) for t_try in runs]
-    best = None
-    for t_try, r_try in starts:
-        fit = _refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
-        if fit is not None and (best is None or fit.score > best.score):
-            best = fit
+    fits = [fit for fit in (_refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
+                            for t_try, r_try in starts) if fit is not None]
+    if not risers_in_view:
+        # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
+        # the true one, its treads off its levels, and be rejected as a ramp's (URG 11076: 0.155 m
+        # rises for 0.170): the best whose treads lie on their levels wins, when one does
+        on_levels = [fit for fit in fits if _level_rms(fit, points.h_w, points.weight_w) <= MAX_LEVEL_RMS_M]
+        fits = on_levels or fits
+    best = max(fits, key=lambda fit: fit.score) if fits else None
     if best is not None and risers_in_view and best.t > cfg.run_max_m:
         # the band's slope pairs each rise with a run and puts nosing 0 at a; a far flight's few
         # returns tilt it (HDL-32E 8070: 19 deg for 29), and the lattice then settles on a run
@@ -336,6 +340,9 @@ def _resolve_alias(fit: ProfileFit, points, cfg, tol_tread, tol_riser) -> Profil
     return best
 
 
+# RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
+# noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
+MAX_LEVEL_RMS_M = 0.015
 PAIRED_SCORE_GAIN = 1.2  # how many more returns a lattice started from the periodograms' pair must explain
 PAIRED_MAX_RISE_CHANGE_M = 0.01
 ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few

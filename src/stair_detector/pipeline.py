@@ -20,7 +20,7 @@ import numpy as np
 
 from . import geometry as geo
 from .config import Config
-from .flight import NONE, FlightFrame, fit_profile, is_strip, max_strip_depth_m, tread_interior
+from .flight import MAX_LEVEL_RMS_M, NONE, FlightFrame, fit_profile, is_strip, max_strip_depth_m, tread_interior
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
 
@@ -379,9 +379,6 @@ RETRY_MIN_CONFIDENCE = 0.55
 # std of the profile's offsets below the nosing line, in rises: about 0.29 for a uniformly
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
-# RMS of tread heights about the rise lattice: about 1 cm for real treads under 1-2 cm of range
-# noise, 1.7 cm for ring arcs spread evenly over the +-3 cm tolerance (a ramp)
-MAX_LEVEL_RMS_M = 0.015
 MAX_STEEPER_DEG = 4.0  # the steps' returns climb at most this much steeper than their lattice
 # share of a flight's tread cells (4 cm, clear of its risers and sides) holding returns both above
 # and below the tread: none on the ascending flights found in 720 bench scenes, 4 to 67 % for

@@ -708,3 +708,17 @@ def test_descending_tread_strips_clear_of_clutter_at_their_heights(seed, sensor)
     for key in ("rise_m", "run_m", "slope_deg"):
         assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(3))
+
+
+# URG 11076 seen from the landing: a lattice of 0.155 m rises (truth 0.170) holds a longer unbroken
+# run of tread strips than the true one, but its treads lie off its levels, and the flight was
+# rejected as a ramp. Among the lattices started, the best whose treads lie on their levels wins
+def test_descending_lattice_whose_treads_lie_on_their_levels_wins():
+    seed = 11076
+    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
+    stair = _best(detect(frame.points, Config(seed=seed)))
+    truth = frame.truth
+    assert stair.direction == "down" and stair.steps >= 10, (stair.direction, stair.steps)
+    for key in TOL:
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    assert (stair.railing_left, stair.railing_right) == (truth.railing_left, truth.railing_right)
