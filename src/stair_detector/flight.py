@@ -234,13 +234,13 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     starts += [(t_try, t_try * tan_a) for t_try in runs]
     fits = [fit for fit in (_refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                             for t_try, r_try in starts) if fit is not None]
-    if not risers_in_view:
+    best = max(fits, key=lambda fit: fit.score) if fits else None
+    if not risers_in_view and best is not None and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M:
         # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
         # the true one, its treads off its levels, and be rejected as a ramp's (URG 11076: 0.155 m
         # rises for 0.170): the best whose treads lie on their levels wins, when one does
         on_levels = [fit for fit in fits if _level_rms(fit, points.h_w, points.weight_w) <= MAX_LEVEL_RMS_M]
-        fits = on_levels or fits
-    best = max(fits, key=lambda fit: fit.score) if fits else None
+        best = max(on_levels, key=lambda fit: fit.score) if on_levels else best
     if best is not None and risers_in_view and best.t > cfg.run_max_m:
         # the band's slope pairs each rise with a run and puts nosing 0 at a; a far flight's few
         # returns tilt it (HDL-32E 8070: 19 deg for 29), and the lattice then settles on a run

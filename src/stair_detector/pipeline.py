@@ -828,7 +828,7 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
         in_slice = q[rows]
         # a handrail sloping down beside the flight, or a wall's ring arc, crosses the slice's height
         # metres from the tread and would tilt its axes (HDL-32E 3101: the climb 27 deg off)
-        middle = np.median(in_slice, axis=0)
+        middle = [geo.sorted_median(np.sort(in_slice[:, k])) for k in (0, 1)]  # (np.median's, without its checks)
         in_slice = in_slice[np.hypot(in_slice[:, 0] - middle[0], in_slice[:, 1] - middle[1]) <= STRIP_SLICE_REACH_M]
         if len(in_slice) < 10:
             continue
