@@ -28,10 +28,21 @@ def _first_nosing_off_m(stair, truth) -> float:
     return min(float(np.linalg.norm(first - 0.5 * (np.array(a) + np.array(b)))) for a, b in truth.nosings)
 
 
+def _seeded_flight(kind: str, seed: int, sensor: str):
+    """(the best staircase found, the truth) of the benchmark's scene `seed`."""
+    frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
+    return _best(detect(frame.points, Config(seed=seed))), frame.truth
+
+
+def _assert_within_tol(stair, truth, keys=tuple(TOL)):
+    """Each of `keys` (TOL's) within its tolerance of the truth."""
+    for key in keys:
+        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+
+
 def _check(stair, truth, steps_slack=1):
     assert stair.direction == truth.direction
-    for key, tol in TOL.items():
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= tol, (key, getattr(stair, key), getattr(truth, key))
+    _assert_within_tol(stair, truth)
     assert abs(stair.steps - truth.steps_visible) <= steps_slack
     assert len(stair.step_rises_m) == stair.steps and len(stair.step_runs_m) == stair.steps - 1
     assert np.allclose(np.linalg.norm(stair.climb_direction), 1.0)
@@ -105,12 +116,9 @@ def test_descending_lattice_from_every_tread(seed, sensor):
 
 def _check_descending_lattice(seed, sensor):
     """The bench's descending scene `seed`: every visible step counted, rise, run and slope within TOL."""
-    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("descending", seed, sensor)
     assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
-    for key in ("rise_m", "run_m", "slope_deg"):
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+    _assert_within_tol(stair, truth, ("rise_m", "run_m", "slope_deg"))
 
 
 # pool scenes with a handrail over the treads (URG 5076, descending) or beside a pitched HDL-32E's
@@ -144,8 +152,7 @@ def test_descending_flight_whose_landing_is_out_of_view(seed):
     stair = _best(result)
     truth = frame.truth
     assert stair.direction == "down"
-    for key in ("rise_m", "run_m", "slope_deg"):
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key))
+    _assert_within_tol(stair, truth, ("rise_m", "run_m", "slope_deg"))
     assert abs(stair.steps - truth.steps_visible) <= 1, (stair.steps, truth.steps_visible)
     # ring arcs seen from above lean toward the sensor (2071: 5.3 deg off)
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(6))
@@ -206,12 +213,9 @@ def test_no_flight_goes_down_from_above_the_sensor(kind, seed, sensor):
 @pytest.mark.parametrize("seed, sensor, climb_tol_deg", [(2001, "hdl32e", 5), (6101, "hdl32e", 5),
                                                           (9071, "hdl32e", 11), (10106, "urg04lx", 5)])
 def test_descending_flight_not_swamped_by_the_floor_below(seed, sensor, climb_tol_deg):
-    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("descending", seed, sensor)
     assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
-    for key, tol in TOL.items():
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= tol, (key, getattr(stair, key), getattr(truth, key))
+    _assert_within_tol(stair, truth)
     # (9071: the seed's direction, 10 deg off, is kept; the rise and run come out within 2 mm)
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(climb_tol_deg))
 
@@ -471,9 +475,7 @@ def test_returns_climbing_steeper_than_the_lattice_are_no_flight(kind, seed, fli
 # up to a metre above the sensor, serves as the floor
 @pytest.mark.parametrize("seed", [2117, 6117])
 def test_pitched_tilting_laser_with_no_level_below_it(seed):
-    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("pitched", seed, "urg04lx")
     assert stair.direction == "up" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     if seed != 2117:  # 2117's rise: the test below
         assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
@@ -585,8 +587,7 @@ def test_robot_pitched_on_the_flight_goes_the_way_it_faces(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e", seed)
     stair = _best(detect(frame.points, Config(seed=seed)))
     assert stair.direction == "up" and stair.steps == frame.truth.steps_visible, (stair.direction, stair.steps)
-    for key in ("rise_m", "run_m"):
-        assert abs(getattr(stair, key) - getattr(frame.truth, key)) <= TOL[key], key
+    _assert_within_tol(stair, frame.truth, ("rise_m", "run_m"))
     assert np.dot(stair.climb_direction, frame.truth.climb_direction) > np.cos(np.radians(5))
 
 
@@ -596,9 +597,7 @@ def test_robot_pitched_on_the_flight_goes_the_way_it_faces(seed):
 # risers, give the flight
 def test_far_flight_gets_its_run_from_the_periodograms_pair():
     seed = 8070
-    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("ascending", seed, "hdl32e")
     assert stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
     assert abs(stair.run_m - truth.run_m) <= TOL["run_m"], stair.run_m
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
@@ -637,9 +636,7 @@ def test_vote_moved_far_by_its_points_is_no_treads_up():
 # from below, grazed, their returns a few degrees off level; the upright risers hold the returns
 @pytest.mark.parametrize("seed,sensor", [(2037, "urg04lx"), (2072, "hdl32e")])
 def test_treads_grazed_from_below_are_steps_when_the_risers_stand_upright(seed, sensor):
-    frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("pitched", seed, sensor)
     assert stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
     assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
     assert abs(stair.width_m - truth.width_m) <= TOL["width_m"], stair.width_m
@@ -672,12 +669,9 @@ def test_alias_of_a_flight_seen_by_its_risers_alone():
 # lattice alone: 0.19 m for 0.161, left open
 @pytest.mark.parametrize("seed", [2100, 16040])
 def test_far_treads_smeared_along_the_beams_are_level(seed):
-    frame = simulate(random_scene("ascending", seed, "hdl32e"), "hdl32e", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("ascending", seed, "hdl32e")
     assert stair.direction == "up" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
-    for key in ("run_m", "width_m") if seed == 2100 else TOL:
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    _assert_within_tol(stair, truth, ("run_m", "width_m") if seed == 2100 else TOL)
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(5))
 
 
@@ -701,12 +695,9 @@ def test_box_tops_above_the_floor_are_not_given_the_smear_allowance():
 @pytest.mark.parametrize("seed, sensor", [(56, "urg04lx"), (7006, "urg04lx"), (3101, "hdl32e"), (10041, "hdl32e"),
                                           (12051, "hdl32e")])
 def test_descending_tread_strips_clear_of_clutter_at_their_heights(seed, sensor):
-    frame = simulate(random_scene("descending", seed, sensor), sensor, seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("descending", seed, sensor)
     assert stair.direction == "down" and abs(stair.steps - truth.steps_visible) <= 2, (stair.direction, stair.steps)
-    for key in ("rise_m", "run_m", "slope_deg"):
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    _assert_within_tol(stair, truth, ("rise_m", "run_m", "slope_deg"))
     assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(3))
 
 
@@ -715,10 +706,7 @@ def test_descending_tread_strips_clear_of_clutter_at_their_heights(seed, sensor)
 # rejected as a ramp. Among the lattices started, the best whose treads lie on their levels wins
 def test_descending_lattice_whose_treads_lie_on_their_levels_wins():
     seed = 11076
-    frame = simulate(random_scene("descending", seed, "urg04lx"), "urg04lx", seed)
-    stair = _best(detect(frame.points, Config(seed=seed)))
-    truth = frame.truth
+    stair, truth = _seeded_flight("descending", seed, "urg04lx")
     assert stair.direction == "down" and stair.steps >= 10, (stair.direction, stair.steps)
-    for key in TOL:
-        assert abs(getattr(stair, key) - getattr(truth, key)) <= TOL[key], (key, getattr(stair, key), getattr(truth, key))
+    _assert_within_tol(stair, truth)
     assert (stair.railing_left, stair.railing_right) == (truth.railing_left, truth.railing_right)
