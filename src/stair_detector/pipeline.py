@@ -1023,7 +1023,13 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
 
     # step j is riser j with the level j above it (the floor is level 0)
     def level_seen(j):
-        return j == 0 or on_level(j) >= max(min_pts // 2, 3)
+        # seen from above, a far tread can keep a return or two between two well-seen ones after
+        # the voxel grid (HDL-32E 8011: level -7 holds 1, between 15 and 17; the simulator counted
+        # 5 returns on it): a tread seen poorly, not the flight's end. Not beside the lowest level,
+        # the floor below, which shows past the shadow of a last tread that may be out of view
+        return (j == 0 or on_level(j) >= max(min_pts // 2, 3)
+                or (j <= -2 and j - 1 > j_min and on_level(j) >= 1 and on_level(j - 1) >= min_pts
+                    and on_level(j + 1) >= min_pts))
 
     def seen(j):
         # a riser of its own, or the two levels it joins (seen from above, risers hide)

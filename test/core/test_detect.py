@@ -710,3 +710,13 @@ def test_descending_lattice_whose_treads_lie_on_their_levels_wins():
     assert stair.direction == "down" and stair.steps >= 10, (stair.direction, stair.steps)
     _assert_within_tol(stair, truth)
     assert (stair.railing_left, stair.railing_right) == (truth.railing_left, truth.railing_right)
+
+
+# seen from the landing, a far tread can hold a return or two between two well-seen ones (HDL-32E
+# 8011: level -7 with 1 return between 15 and 17; URG 1076: level -5 with 1): the flight goes on past
+# it, every step counted
+@pytest.mark.parametrize("seed, sensor", [(8011, "hdl32e"), (7081, "hdl32e"), (1076, "urg04lx")])
+def test_descending_flight_counted_past_a_tread_seen_poorly(seed, sensor):
+    stair, truth = _seeded_flight("descending", seed, sensor)
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    _assert_within_tol(stair, truth, ("rise_m", "run_m"))
