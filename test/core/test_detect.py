@@ -720,3 +720,13 @@ def test_descending_flight_counted_past_a_tread_seen_poorly(seed, sensor):
     stair, truth = _seeded_flight("descending", seed, sensor)
     assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     _assert_within_tol(stair, truth, ("rise_m", "run_m"))
+
+
+# ... but not beside the floor below, nor above the robot's level: bridged there, HDL-32E 12091's flight
+# ran on into the floor below (5 steps for 3 in view) and URG 4066's up a structure above its
+# landing (10 for 6)
+@pytest.mark.parametrize("seed, sensor", [(12091, "hdl32e"), (4066, "urg04lx")])
+def test_descending_flight_not_counted_past_its_ends(seed, sensor):
+    stair, truth = _seeded_flight("descending", seed, sensor)
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    assert _first_nosing_off_m(stair, truth) < 0.15
