@@ -174,6 +174,13 @@ TREAD_OVER_FLOOR_REACH_M, TREAD_OVER_FLOOR_COUNT_FACTOR = 0.15, 10
 FLOOR_PEAK_SHARE, PITCHED_FLOOR_PEAK_SHARE = 0.01, 0.05  # a level's least share of the strongest one's returns
 
 
+def _reach_m(radial: np.ndarray) -> float:
+    """How near the sensor's vertical returns at these horizontal distances come: their 10th
+    percentile, so that a few stray returns nearer do not count. One measure for a level's reach and
+    a cluster's, which are compared."""
+    return float(geo.sorted_percentiles(np.sort(radial), 10)[0])
+
+
 def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: float, share: float,
                     min_points: int) -> list:
     """(height, reach, returns) of each horizontal level among the rows `sel`, lowest first: the
@@ -196,7 +203,7 @@ def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: 
         members = np.abs(z_sel - centre) < 0.03
         count = np.count_nonzero(members)
         if count >= min_points:
-            levels.append((centre, float(geo.sorted_percentiles(np.sort(radial[members]), 10)[0]), count))
+            levels.append((centre, _reach_m(radial[members]), count))
     return levels
 
 
@@ -364,8 +371,7 @@ def _rises_from_beyond_view(xy: np.ndarray, h: np.ndarray, centre: np.ndarray, u
     h_lo, h_hi = geo.sorted_percentiles(np.sort(h), [5, 95])
     if h_hi - h_lo < cfg.min_steps * cfg.rise_min_m:
         return False
-    near = geo.sorted_percentiles(np.sort(np.hypot(xy[:, 0], xy[:, 1])), 10)[0]
-    return FROM_ABOVE_MIN_REACH_M <= near < floor_reach_m
+    return FROM_ABOVE_MIN_REACH_M <= _reach_m(np.hypot(xy[:, 0], xy[:, 1])) < floor_reach_m
 
 
 MAX_SEEDS = 8
@@ -460,7 +466,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     floor_reach = None
     if _on_level_ground(R, cfg):
         floor_xy = geo.take_rows(g_pts, np.flatnonzero(on_floor))[:, :2]
-        floor_reach = float(geo.sorted_percentiles(np.sort(np.hypot(floor_xy[:, 0], floor_xy[:, 1])), 10)[0])
+        floor_reach = _reach_m(np.hypot(floor_xy[:, 0], floor_xy[:, 1]))
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg, floor_reach)
     in_tall_cells = candidates[tall]  # every point of a tall cell: its columns are judged whole
     is_tall = np.zeros(len(g_pts), bool)
