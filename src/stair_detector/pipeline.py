@@ -172,13 +172,17 @@ TIED_FLOOR_COUNT_FACTOR = 3  # ...and then the one with this many times the retu
 # returns is the floor: the nearest is the first tread, seen from a sensor held out over it
 TREAD_OVER_FLOOR_REACH_M, TREAD_OVER_FLOOR_COUNT_FACTOR = 0.15, 10
 FLOOR_PEAK_SHARE, PITCHED_FLOOR_PEAK_SHARE = 0.01, 0.05  # a level's least share of the strongest one's returns
+REACH_MIN_RETURNS = 20  # a reach lies past this many of the nearest returns
 
 
 def _reach_m(radial: np.ndarray) -> float:
     """How near the sensor's vertical returns at these horizontal distances come: their 10th
-    percentile, so that a few stray returns nearer do not count. One measure for a level's reach and
-    a cluster's, which are compared."""
-    return float(geo.sorted_percentiles(np.sort(radial), 10)[0])
+    percentile, so that a few stray returns nearer do not count, and past the nearest
+    REACH_MIN_RETURNS, so that a small patch (a box top beside the robot) does not either. One
+    measure for a level's reach and a cluster's, which are compared."""
+    ordered = np.sort(radial)
+    # (HDL-32E 19020: a box top's 12 returns 0.93 m off, 0.44 m over the floor, were the floor)
+    return float(max(geo.sorted_percentiles(ordered, 10)[0], ordered[min(REACH_MIN_RETURNS, len(ordered)) - 1]))
 
 
 def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: float, share: float,

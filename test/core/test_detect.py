@@ -730,3 +730,12 @@ def test_descending_flight_not_counted_past_its_ends(seed, sensor):
     stair, truth = _seeded_flight("descending", seed, sensor)
     assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     assert _first_nosing_off_m(stair, truth) < 0.15
+
+
+# HDL-32E 19020: a box top 0.44 m over the floor, 0.93 m off, holds a dozen returns facing up; its
+# 10th percentile made it the level seen nearest, the floor, and the flight ahead went unseen. A
+# level's reach lies past its nearest 20 returns
+def test_floor_not_a_box_top_of_a_dozen_returns_beside_the_robot():
+    stair, truth = _seeded_flight("ascending", 19020, "hdl32e")
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible
+    _assert_within_tol(stair, truth)
