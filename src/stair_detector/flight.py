@@ -262,6 +262,13 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # the run alone was wrong: a pair that changes the rise too fitted something else
         if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
             best = paired
+    if best is not None and risers_in_view and best.r < cfg.rise_min_m:
+        # a lattice of half the rise and run holds every tread, on every other level, but only the
+        # upper half of each riser: the lattice of every other level explains more returns
+        # (HDL-32E 11050: 1.6 times). On a ramp, whose ring arcs lie at every level, fewer
+        double = _refine(points, best.a, 2.0 * best.t, 2.0 * best.r, cfg, tol_tread, tol_riser, True)
+        if double is not None and double.score >= best.score:
+            best = double
     if best is not None and risers_in_view:
         best = _resolve_alias(best, points, cfg, tol_tread, tol_riser)
     elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:

@@ -739,3 +739,20 @@ def test_floor_not_a_box_top_of_a_dozen_returns_beside_the_robot():
     stair, truth = _seeded_flight("ascending", 19020, "hdl32e")
     assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible
     _assert_within_tol(stair, truth)
+
+
+# HDL-32E 11050: four steps of 0.138 m seen from the floor were fitted at half the rise and run,
+# every tread on every other level, and no step was regular. The lattice of every other level
+# explains 1.6 times the returns and wins ...
+def test_half_rise_lattice_doubled():
+    stair, truth = _seeded_flight("ascending", 11050, "hdl32e")
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible
+    _assert_within_tol(stair, truth)
+
+
+# ... but not on a ramp, whose ring arcs lie at every level of the fine lattice: there the doubled
+# one explains fewer (HDL-32E 8053: 0.91 of them), and no flight of 0.11 m rises is made of it
+def test_ramp_lattice_not_doubled():
+    frame = simulate(random_scene("ramp", 8053, "hdl32e"), "hdl32e", 8053)
+    assert not frame.truth.is_staircase
+    assert detect(frame.points, Config(seed=8053)).staircases == []
