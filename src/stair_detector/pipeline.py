@@ -116,6 +116,7 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
 
 
+LEVEL_ABOVE_SENSOR_MARGIN_M = 0.02  # a level this little under the sensor is seen edge-on
 LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest extent
 
 
@@ -1098,6 +1099,12 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     def level_height(j):
         if j == 0:
             return 0.0, True  # the floor the heights are measured from
+        if not pitched and j * r >= -floor_h - LEVEL_ABOVE_SENSOR_MARGIN_M:
+            # a level at or above the sensor shows no top: the returns at its height are the riser
+            # above it, spread along the beams (URG 4095: 0.836 m for 0.865). A pitched robot's
+            # lattice can be an alias, k/(k +- 1) of the rise, that those heights pull back in part
+            # (URG 4107: 0.188 m for 0.199, 0.240 from the lattice)
+            return j * r, False
         m = (tj == j) & interior
         return (float(geo.sorted_median(np.sort(h[m]))), True) if m.sum() >= 3 else (j * r, False)
 

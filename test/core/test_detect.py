@@ -756,3 +756,14 @@ def test_ramp_lattice_not_doubled():
     frame = simulate(random_scene("ramp", 8053, "hdl32e"), "hdl32e", 8053)
     assert not frame.truth.is_staircase
     assert detect(frame.points, Config(seed=8053)).staircases == []
+
+
+# a tilting laser 0.7 m up sees the risers of a flight above it and no tread there: the returns at
+# those levels' heights are the risers above them, spread along the beams (URG 4095: level 5 at
+# 0.836 m for 0.865), and the uneven rises ended the flight at 4 steps of 9. A level at or above a
+# level sensor takes its height from the lattice
+@pytest.mark.parametrize("seed", [4095, 21025])
+def test_levels_above_the_sensor_from_the_lattice(seed):
+    stair, truth = _seeded_flight("ascending", seed, "urg04lx")
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
+    _assert_within_tol(stair, truth)
