@@ -202,12 +202,13 @@ def _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view):
 
 def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
                 tol_tread: float, tol_riser: float, risers_in_view: bool = True,
-                start: Optional[tuple] = None) -> Optional[ProfileFit]:
+                start: Optional[tuple] = None, on_its_flight: bool = False) -> Optional[ProfileFit]:
     """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level.
 
     A flight seen from above turns its risers away from the sensor: without `risers_in_view` no
     point is taken for a riser, and the lattice hangs on the treads' nosing edges alone. `start`,
     the (a, t, r) of a lattice fitted before on part of these points, is refined alone.
+    `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on.
     """
     points = _Profile(s, h, weight)
     if start is not None:
@@ -249,6 +250,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # lattice. Only then, and it must explain clearly more returns: free pairs fit clutter too
         slopes = (np.tan(np.radians(cfg.slope_min_deg)), np.tan(np.radians(cfg.slope_max_deg)))
         paired = best
+        in_range = None  # the best pair whose run is accepted, for a robot on its flight
         for r_try in rises:
             for t_try in runs:
                 if not slopes[0] <= r_try / t_try <= slopes[1]:
@@ -259,9 +261,19 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
                 fit = _refine(points, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                 if fit is not None and fit.score > paired.score:
                     paired = fit
+                if (on_its_flight and fit is not None and fit.t <= cfg.run_max_m
+                        and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
+                        and (in_range is None or fit.score > in_range.score)):
+                    in_range = fit
         # the run alone was wrong: a pair that changes the rise too fitted something else
         if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
             best = paired
+        elif in_range is not None and in_range.score >= ON_ITS_FLIGHT_PAIRED_SHARE * best.score:
+            # a robot pitched on a flight sees its last steps above it, two risers and the tread
+            # between (HDL-32E 2002), whose run no band slope pins: a pair at an accepted run that
+            # explains about as much beats a lattice rejected for its run. Only up the flight it
+            # faces: elsewhere such pairs fit boxes, ramps and walls as well
+            best = in_range
     if best is not None and risers_in_view and best.r < cfg.rise_min_m:
         # a lattice of half the rise and run holds every tread, on every other level, but only the
         # upper half of each riser: the lattice of every other level explains more returns
@@ -352,6 +364,7 @@ def _resolve_alias(fit: ProfileFit, points, cfg, tol_tread, tol_riser) -> Profil
 MAX_LEVEL_RMS_M = 0.015
 PAIRED_SCORE_GAIN = 1.2  # how many more returns a lattice started from the periodograms' pair must explain
 PAIRED_MAX_RISE_CHANGE_M = 0.01
+ON_ITS_FLIGHT_PAIRED_SHARE = 0.95  # ... or, up the flight a pitched robot faces, this share at an accepted run
 ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few
 
 

@@ -724,7 +724,8 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
     s = geo.rows_times(p[:, :2], d)
-    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice)
+    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice,
+                      on_its_flight=_faces_up_along(R, d))
     if fit is None:
         return None, None
     return _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
@@ -889,6 +890,7 @@ def _reach(own: np.ndarray, with_walls: np.ndarray, max_gap_m: float = 0.1) -> t
 # a robot tilted this much is not standing on a level floor (the cloud's frame is level on one),
 # and the level it sees nearest need not be its floor
 PITCHED_DEG = 8.0
+FACING_DEG = 20.0  # a pitched robot faces up its flight within this
 
 
 NOSING_SHIFT_FACTOR = 1.5  # a nosing measured off by up to this many max_run_deviation_m...
@@ -912,6 +914,14 @@ def _on_level_ground(R: np.ndarray, cfg) -> bool:
 def _is_pitched(R: np.ndarray) -> bool:
     """Whether up (row 2 of the cloud-to-gravity rotation R) is PITCHED_DEG or more off the cloud's z axis."""
     return bool(R[2, 2] <= np.cos(np.radians(PITCHED_DEG)))
+
+
+def _faces_up_along(R: np.ndarray, d: np.ndarray) -> bool:
+    """Whether the robot is pitched nose up (REP 103: x forward) and faces within FACING_DEG of d:
+    up the flight it stands on."""
+    heading = R[:2, 0]
+    return (_is_pitched(R) and R[2, 0] > 0.0
+            and float(heading @ d) >= np.cos(np.radians(FACING_DEG)) * float(np.hypot(*heading)))
 
 
 def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:

@@ -767,3 +767,22 @@ def test_levels_above_the_sensor_from_the_lattice(seed):
     stair, truth = _seeded_flight("ascending", seed, "urg04lx")
     assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible, stair.steps
     _assert_within_tol(stair, truth)
+
+
+# a robot pitched on a flight sees its last steps above it, two risers and the tread between
+# (HDL-32E 2002: 5 steps under and behind it out of view), whose run no band slope pins: the lattice
+# settled at a 0.58 m run (0.32) and was rejected. Up the flight it faces, a pair of the rise and run
+# periodograms at an accepted run that explains about as much wins ...
+@pytest.mark.parametrize("seed, sensor", [(2002, "hdl32e"), (18012, "hdl32e"), (16117, "urg04lx")])
+def test_pitched_robot_sees_the_last_steps_of_its_flight(seed, sensor):
+    stair, truth = _seeded_flight("pitched", seed, sensor)
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible == 2
+    _assert_within_tol(stair, truth)
+
+
+# ... but not off it: there such pairs fit a second flight out of walls and boxes (HDL-32E 1112 and
+# URG 7027, one flight each, beside and behind the robot)
+@pytest.mark.parametrize("seed, sensor", [(1112, "hdl32e"), (7027, "urg04lx")])
+def test_pitched_robot_finds_no_second_flight_off_its_own(seed, sensor):
+    frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
+    assert len(detect(frame.points, Config(seed=seed)).staircases) == 1
