@@ -116,7 +116,6 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
 
 
-LEVEL_ABOVE_SENSOR_MARGIN_M = 0.02  # a level this little under the sensor is seen edge-on
 LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest extent
 
 
@@ -391,6 +390,7 @@ RETRY_MIN_CONFIDENCE = 0.55
 # sampled flight, a few hundredths for the rings a lidar leaves on a ramp
 MIN_BAND_DEPTH = 0.15
 MAX_STEEPER_DEG = 4.0  # the steps' returns climb at most this much steeper than their lattice
+LEVEL_ABOVE_SENSOR_MARGIN_M = 0.02  # a level this little under the sensor is seen edge-on, its top hidden
 # share of a flight's tread cells (4 cm, clear of its risers and sides) holding returns both above
 # and below the tread: none on the ascending flights found in 720 bench scenes, 4 to 67 % for
 # "treads" cut from a box's oblique vertical side
