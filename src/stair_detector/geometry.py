@@ -437,7 +437,11 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
     largest = order[0] if levels else None
-    if levels and agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M:
+    if levels and ((agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M)
+                   or _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M):
+        # a level passing within NEAR_SENSOR_LEVEL_M of the sensor is no ground it stands over: the
+        # stair plane of a flight going down from the landing (URG 26036: 7 cm under the sensor,
+        # its tread strips' normals bent toward it by neighbourhoods across their edges)
         levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
     wall_up = None
     for i in range(len(walls)):
@@ -457,6 +461,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     return wall_up, levels + [wall_up], walls
 
 
+NEAR_SENSOR_LEVEL_M = 0.25  # no sensor is mounted this low over the level it stands on
 STAIR_PLANE_AGREE = 0.2  # a level plane whose points' normals agree with it less may be a stair plane
 # ... and one whose inliers lie further from it (RMS) too: stair planes 1.4 to 1.7 cm, levels 0.7 to 1.1
 STAIR_PLANE_RMS_M = 0.0125
@@ -464,6 +469,11 @@ STAIR_PLANE_RMS_M = 0.0125
 # less (URG 1057: 0.998 of it; 11027: 0.988; 8097: 0.916, each within 0.1 deg of the true up)
 STAND_IN_SHARPNESS = 0.9
 MAX_VOTE_BIAS_DEG = 8.0  # how far the treads' own points may move a voted axis (seen: up to 5 deg)
+
+
+def _depth_under_sensor(normal: np.ndarray, d: float) -> float:
+    """How far below the sensor (the origin) the plane normal . x + d = 0 lies, along its upward normal."""
+    return float(d * np.sign(normal[2]))
 
 
 def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, normals: np.ndarray,

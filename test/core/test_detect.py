@@ -786,3 +786,13 @@ def test_pitched_robot_sees_the_last_steps_of_its_flight(seed, sensor):
 def test_pitched_robot_finds_no_second_flight_off_its_own(seed, sensor):
     frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
     assert len(detect(frame.points, Config(seed=seed)).staircases) == 1
+
+
+# a tilting laser on a landing, 0.5 m over it, above a flight of 14 steps: the plane through the
+# treads' strips, 7 cm under the sensor, was the largest level and the up (29 deg off), its tread
+# strips' normals bent toward it by neighbourhoods that cross their edges. A level that near the
+# sensor is no ground it stands over: the treads' own up stands in for it
+def test_stair_plane_passing_by_the_sensor_is_no_level():
+    stair, truth = _seeded_flight("descending", 26036, "urg04lx")
+    assert stair is not None and stair.direction == "down" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth)
