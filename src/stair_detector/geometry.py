@@ -468,7 +468,7 @@ STAIR_PLANE_RMS_M = 0.0125
 # a slab's sharpness is its own thickness: the treads' up comes out as sharp as it, a hair more or
 # less (URG 1057: 0.998 of it; 11027: 0.988; 8097: 0.916, each within 0.1 deg of the true up)
 STAND_IN_SHARPNESS = 0.9
-MAX_VOTE_BIAS_DEG = 8.0  # how far the treads' own points may move a voted axis (seen: up to 5 deg)
+MAX_VOTE_BIAS_DEG = 10.0  # how far the treads' own points may move a voted axis (seen: up to 9.1 deg, URG 11086)
 
 
 def _depth_under_sensor(normal: np.ndarray, d: float) -> float:

@@ -796,3 +796,11 @@ def test_stair_plane_passing_by_the_sensor_is_no_level():
     stair, truth = _seeded_flight("descending", 26036, "urg04lx")
     assert stair is not None and stair.direction == "down" and stair.steps == truth.steps_visible, stair
     _assert_within_tol(stair, truth)
+
+
+# URG 11086, the same view: the vote nearest up among the treads' normals is 9.2 deg off it, and the
+# treads' own points move it 9.1 deg, onto the true up (0.1 deg off), past the 8 deg once allowed
+def test_treads_up_refined_past_a_biased_vote():
+    stair, truth = _seeded_flight("descending", 11086, "urg04lx")
+    assert stair is not None and stair.direction == "down" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth)
