@@ -278,8 +278,8 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
     plane_seed = int(rng.integers(0, 2**31 - 1))
     candidates = dominant_axes(normals, rng)
-    plane_up, others, walls = _largest_level_plane(points, normals, cos_tilt, plane_seed,
-                                                   [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt])
+    plane_up, others, walls, stood_in_for = _largest_level_plane(points, normals, cos_tilt, plane_seed,
+                                                                 [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt])
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
@@ -300,12 +300,19 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         # tread collapse to thin height bands; under a stair plane's normal only its nosings do
         best = plane_up if plane_up is not None else others[-1]
         best_score = level_sharpness(sample, best)
+        bar = SHARPER * best_score
+        if stood_in_for is not None:
+            # the treads' up standing in for a stair plane still loses to what clearly beats that
+            # plane, when sharper than the stand-in too (URG 76: a stand-in 3.1 deg off up, sharper
+            # by far than the plane, against an alternative 1.4 deg off, sharper still)
+            bar = min(bar, max(SHARPER * level_sharpness(sample, stood_in_for), best_score))
         for alt in others + in_cone:
             if alt is best:
                 continue  # the plane's up (or the walls') is one of the others: scored already
             score = level_sharpness(sample, alt)
-            if score > SHARPER * best_score:
+            if score > bar:
                 best, best_score = alt, score
+                bar = SHARPER * best_score
         return best
     if not candidates:
         return np.array([0.0, 0.0, 1.0])
@@ -390,8 +397,8 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
                          level_axes: list, tries: int = 8) -> tuple:
-    """(up or None, every candidate up seen, the big walls' (normal, d)) from the largest planes: the
-    floor, checked against the walls.
+    """(up or None, every candidate up seen, the big walls' (normal, d), the level the up stands in
+    for or None) from the largest planes: the floor, checked against the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
     planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
@@ -437,12 +444,17 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
     largest = order[0] if levels else None
-    if levels and ((agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M)
-                   or _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M):
+    stood_in_for = None
+    thick = bool(levels) and agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M
+    if levels and (thick or _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M):
         # a level passing within NEAR_SENSOR_LEVEL_M of the sensor is no ground it stands over: the
         # stair plane of a flight going down from the landing (URG 26036: 7 cm under the sensor,
         # its tread strips' normals bent toward it by neighbourhoods across their edges)
-        levels[0] = _treads_up_for(levels[0], sample, points, normals, level_axes)
+        stand_in = _treads_up_for(levels[0], sample, points, normals, level_axes)
+        if stand_in is not levels[0] and not thick:
+            # (a thick level's stand-in keeps the full margin: URG 10047's came out 2.3 deg worse)
+            stood_in_for = levels[0]
+        levels[0] = stand_in
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -453,12 +465,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if wall_up is not None:
             break
     if wall_up is None or wall_up[2] < cos_tilt:
-        return (levels[0] if levels else None), levels, walls
+        return (levels[0] if levels else None), levels, walls, stood_in_for
     for level in levels:  # largest first
         if level @ wall_up > np.cos(np.radians(4)):
-            return level, levels, walls
+            return level, levels, walls, (stood_in_for if level is levels[0] else None)
     # no level surface square to the walls: the walls are the better witness
-    return wall_up, levels + [wall_up], walls
+    return wall_up, levels + [wall_up], walls, None
 
 
 NEAR_SENSOR_LEVEL_M = 0.25  # no sensor is mounted this low over the level it stands on
