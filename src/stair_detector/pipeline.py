@@ -391,6 +391,7 @@ RETRY_MIN_CONFIDENCE = 0.55
 MIN_BAND_DEPTH = 0.15
 MAX_STEEPER_DEG = 4.0  # the steps' returns climb at most this much steeper than their lattice
 LEVEL_ABOVE_SENSOR_MARGIN_M = 0.02  # a level this little under the sensor is seen edge-on, its top hidden
+LATE_TREAD_EDGE_M = 0.05  # a tread's nearest returns this far past its lattice nosing miss its front edge
 # share of a flight's tread cells (4 cm, clear of its risers and sides) holding returns both above
 # and below the tread: none on the ascending flights found in 720 bench scenes, 4 to 67 % for
 # "treads" cut from a box's oblique vertical side
@@ -1118,6 +1119,12 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         m = (tj == j) & interior
         return (float(geo.sorted_median(np.sort(h[m]))), True) if m.sum() >= 3 else (j * r, False)
 
+    # a flight climbing away with its risers unseen (open risers: slabs on stringers) shows its
+    # treads as the lidar's ring arcs, a ring or two to a tread, which need not fall on a tread's
+    # front (HDL-32E 12000: the first tread's nearest arc 0.12 m past its nosing, which broke the
+    # runs' regularity there). Where risers are seen, a tread's missing front shows a wrong lattice
+    risers_unseen = direction == "up" and 2 * sum(returns_on(riser_counts, j) >= min_pts for j in steps) < len(steps)
+
     def nosing_position(j):
         """Nosing j along d: riser j where it was seen, else the front edge of tread j."""
         if j == hidden_riser:
@@ -1128,7 +1135,9 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
-            return float(geo.sorted_percentiles(np.sort(s[m]), 2)[0]), True
+            edge = float(geo.sorted_percentiles(np.sort(s[m]), 2)[0])
+            if not (risers_unseen and edge - (a + j * t) > LATE_TREAD_EDGE_M):
+                return edge, True
         return a + j * t, False
 
     levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n

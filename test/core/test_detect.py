@@ -804,3 +804,15 @@ def test_treads_up_refined_past_a_biased_vote():
     stair, truth = _seeded_flight("descending", 11086, "urg04lx")
     assert stair is not None and stair.direction == "down" and stair.steps == truth.steps_visible, stair
     _assert_within_tol(stair, truth)
+
+
+# an open-riser flight (slab treads on stringers) climbing away from an HDL-32E shows each tread as
+# a ring arc or two, which need not lie on its front: HDL-32E 12000's first tread's nearest arc lies
+# 0.12 m past its nosing, 19010's third 0.16 m, and those nosings broke the runs' regularity. With
+# the risers unseen, such a tread's nosing is the lattice's
+@pytest.mark.parametrize("seed", [12000, 19010])
+def test_open_riser_treads_seen_past_their_fronts(seed):
+    assert random_scene("ascending", seed, "hdl32e").stairs.open_risers
+    stair, truth = _seeded_flight("ascending", seed, "hdl32e")
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth)
