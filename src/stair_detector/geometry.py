@@ -278,8 +278,9 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
     plane_seed = int(rng.integers(0, 2**31 - 1))
     candidates = dominant_axes(normals, rng)
-    plane_up, others, walls, stood_in_for = _largest_level_plane(points, normals, cos_tilt, plane_seed,
-                                                                 [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt])
+    plane_up, others, walls, stood_in_for = _largest_level_plane(
+        points, normals, cos_tilt, plane_seed, [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt],
+        [c.axis for c in candidates if abs(c.axis[2]) < cos_tilt])
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
     in_cone = [c.axis * np.sign(c.axis[2]) for c in candidates
                if abs(c.axis[2]) >= cos_tilt and c.support >= 0.2 * candidates[0].support]
@@ -396,7 +397,7 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
 
 
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
-                         level_axes: list, tries: int = 8) -> tuple:
+                         level_axes: list, upright_axes: list = (), tries: int = 8) -> tuple:
     """(up or None, every candidate up seen, the big walls' (normal, d), the level the up stands in
     for or None) from the largest planes: the floor, checked against the walls.
 
@@ -405,7 +406,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     few centimetres of one inclined plane (the thesis's stair plane), which can outgrow a small
     landing; walls stand square to the true up, and two of them give it as their cross product.
     `level_axes` are the voted normal axes within the tilt cone: the treads' up among them stands
-    in for a level that is a stair plane (`_treads_up_for`).
+    in for a level that is a stair plane (`_treads_up_for`); without treads in view, the up square
+    to the risers among `upright_axes` (the others) and a wall does (`_upright_up_for`).
     """
     rest, rest_n = points, normals
     if len(rest) > 4000:  # floors and walls are big: a sample finds them as well
@@ -454,6 +456,13 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if stand_in is not levels[0] and not thick:
             # (a thick level's stand-in keeps the full margin: URG 10047's came out 2.3 deg worse)
             stood_in_for = levels[0]
+        elif stand_in is levels[0] and thick and walls:
+            stand_in = _upright_up_for(levels[0], sample, normals, walls[0][0], upright_axes, cos_tilt)
+            if stand_in is not levels[0]:
+                # it stands in for the stair plane as the treads' up does for a level near the
+                # sensor: what clearly beats the plane and is sharper than it wins (URG 9087 and
+                # 20047 kept ups 0.7 and 0.2 deg off, where it was 2.7 and 1.2 deg off)
+                stood_in_for = levels[0]
         levels[0] = stand_in
     wall_up = None
     for i in range(len(walls)):
@@ -515,6 +524,39 @@ def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, no
     if not stand_ins:
         return level
     return max(stand_ins, key=lambda pair: pair[0][2])[1]
+
+
+def _upright_up_for(level: np.ndarray, sample: np.ndarray, normals: np.ndarray, wall_normal: np.ndarray,
+                    upright_axes: list, cos_tilt: float) -> np.ndarray:
+    """The up square to the risers and a wall, in place of a stair plane seen without treads, or the level.
+
+    A tilting laser pitched on a flight, its treads above it, sees the risers ahead and the side
+    walls and no tread (URG 10097: 11 risers; the stair plane, 38 deg off up, was taken for the
+    level, and no voted axis lay in the tilt cone). Risers and walls both stand upright: up is
+    square to both normals, refined on the normals of both families (all square to it). It stands
+    in when the cloud is nearly as sharp under it as under the plane.
+    """
+    wall_normal = unit(wall_normal)
+    risers = [axis for axis in upright_axes if abs(axis @ wall_normal) < np.cos(np.radians(RISER_WALL_APART_DEG))]
+    if not risers:
+        return level
+    up = unit(np.cross(risers[0], wall_normal))
+    up *= np.sign(up[2])
+    cos_facing = np.cos(np.radians(UPRIGHT_FACING_DEG))
+    upright = (np.abs(rows_times(normals, risers[0])) > cos_facing) | (np.abs(rows_times(normals, wall_normal)) > cos_facing)
+    if upright.sum() >= MIN_PIECE_POINTS:
+        family = take_rows(normals, upright)
+        _, vectors = np.linalg.eigh(family.T @ family)
+        refined = vectors[:, 0] * np.sign(vectors[2, 0])  # the direction the normals least point along
+        if refined @ up > np.cos(np.radians(MAX_VOTE_BIAS_DEG)):
+            up = refined
+    if up[2] < cos_tilt or level_sharpness(sample, up) < STAND_IN_SHARPNESS * level_sharpness(sample, level):
+        return level
+    return up
+
+
+RISER_WALL_APART_DEG = 60.0  # a voted upright axis this far from the wall's normal is the risers'
+UPRIGHT_FACING_DEG = 15.0  # the normals of a riser or wall point along its axis within this
 
 
 def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndarray,

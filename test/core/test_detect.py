@@ -816,3 +816,18 @@ def test_open_riser_treads_seen_past_their_fronts(seed):
     stair, truth = _seeded_flight("ascending", seed, "hdl32e")
     assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible, stair
     _assert_within_tol(stair, truth)
+
+
+# a tilting laser pitched on a flight whose treads lie above it sees the risers ahead and the side
+# walls, no tread: the stair plane (URG 10097: 38 deg off up) passed for the level, with no voted
+# axis in the tilt cone to stand in for it. Risers and walls both stand upright: the up square to
+# both stands in
+@pytest.mark.parametrize("seed", [10097, 18107])
+def test_pitched_risers_and_walls_give_up_without_treads(seed):
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    assert not any(frame.truth.step_tread_hits[3:])  # risers alone past the first step in view
+    result = detect(frame.points, Config(seed=seed))
+    assert _up_error_deg(result, frame.truth) < 1.5
+    stair = _best(result)
+    assert stair is not None and stair.direction == "up" and stair.steps == frame.truth.steps_visible, stair
+    _assert_within_tol(stair, frame.truth)
