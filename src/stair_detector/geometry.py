@@ -434,6 +434,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
+            if _share_under(sample, level, lsq_d * np.sign(lsq[2])) >= MAX_SHARE_UNDER_LEVEL:
+                # ground has nothing under it; the stair plane through a descending flight's
+                # nosings has the treads' backs a few centimetres under it (HDL-32E 16101: 2.1
+                # times its inliers). Its normals' agreement earns it nothing: there the nosings'
+                # ring arcs agreed with it (0.63), the floor 3.5 m down's far rings with the floor not at all
+                agree = 0.0
             scores.append(len(inliers) * (0.2 + agree))
             agreements.append(agree)
             levels.append(level)
@@ -490,6 +496,26 @@ STAIR_PLANE_RMS_M = 0.0125
 # less (URG 1057: 0.998 of it; 11027: 0.988; 8097: 0.916, each within 0.1 deg of the true up)
 STAND_IN_SHARPNESS = 0.9
 MAX_VOTE_BIAS_DEG = 10.0  # how far the treads' own points may move a voted axis (seen: up to 9.1 deg, URG 11086)
+
+
+def _share_under(points: np.ndarray, up: np.ndarray, d: float) -> float:
+    """The returns 4 to 30 cm under the plane up . x + d = 0 within its footprint, per return on it.
+
+    The footprint: the UNDER_CELL_M cells, in the plane's own frame, that hold its returns.
+    """
+    in_plane = rows_times(points, rotation_to_up(up).T)
+    heights = in_plane[:, 2] + d
+    on_plane = np.abs(heights) < 0.03
+    if not on_plane.any():
+        return 0.0
+    cells = np.floor(in_plane[:, :2] / UNDER_CELL_M).astype(np.int64)
+    keys = cells[:, 0] * 1_000_003 + cells[:, 1]
+    under = (heights < -0.04) & (heights > -0.3) & np.isin(keys, np.unique(keys[on_plane]))
+    return float(np.count_nonzero(under) / np.count_nonzero(on_plane))
+
+
+MAX_SHARE_UNDER_LEVEL = 1.0  # a level with as many returns under it as on it is no ground (floors: 0)
+UNDER_CELL_M = 0.25
 
 
 def _depth_under_sensor(normal: np.ndarray, d: float) -> float:

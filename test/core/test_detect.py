@@ -831,3 +831,18 @@ def test_pitched_risers_and_walls_give_up_without_treads(seed):
     stair = _best(result)
     assert stair is not None and stair.direction == "up" and stair.steps == frame.truth.steps_visible, stair
     _assert_within_tol(stair, frame.truth)
+
+
+# an HDL-32E on a landing above a long flight: the stair plane through the nosings, 0.26 m under
+# the sensor, was the largest level, its nosings' ring arcs agreeing with it where the floor 3.5 m
+# down had far rings agreeing with nothing (HDL-32E 16101: 32 deg off up). The treads' backs lie
+# a few centimetres under that plane; ground has nothing under it. (16101's far steps stay unseen:
+# 8 of its 14 are found)
+@pytest.mark.parametrize("seed", [16101, 20081])
+def test_stair_plane_with_treads_under_it_is_no_level(seed):
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert _up_error_deg(result, frame.truth) < 0.5
+    stair = _best(result)
+    assert stair.direction == "down" and 8 <= stair.steps <= frame.truth.steps_visible, stair
+    _assert_within_tol(stair, frame.truth)
