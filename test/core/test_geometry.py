@@ -57,3 +57,26 @@ def test_renumbered_cells_are_cell_ids_of_the_subset():
     ids, _ = geo.cell_ids(points, 0.1)
     subset = np.sort(rng.choice(len(points), 700, replace=False))
     assert np.array_equal(geo.renumbered(ids[subset]), geo.cell_ids(points[subset], 0.1)[0])
+
+
+def _treads(rise_m: float, run_m: float, steps: int, rng) -> np.ndarray:
+    """Points on the treads of a flight climbing along +x from x = 0, 0.8 m below the origin."""
+    pts = []
+    for k in range(steps):
+        x = rng.uniform(k * run_m, (k + 1) * run_m, 200)
+        y = rng.uniform(-0.5, 0.5, 200)
+        pts.append(np.column_stack([x, y, np.full(200, (k + 1) * rise_m - 0.8)]))
+    return np.concatenate(pts)
+
+
+def test_share_under_a_floor_is_none_and_under_a_stair_plane_the_treads():
+    rng = np.random.default_rng(0)
+    floor = np.column_stack([rng.uniform(-2, 2, 3000), rng.uniform(-2, 2, 3000), np.full(3000, -0.8)])
+    up = np.array([0.0, 0.0, 1.0])
+    assert geo._share_under(floor, up, 0.8) == 0.0
+    # the plane through the nosings: the treads' fronts lie on it, their backs under it
+    rise, run = 0.17, 0.29
+    treads = _treads(rise, run, 6, rng)
+    normal = geo.unit(np.array([-rise, 0.0, run]))
+    d = -float(normal @ np.array([0.0, 0.0, rise - 0.8]))  # through the first nosing
+    assert geo._share_under(treads, normal, d) > geo.MAX_SHARE_UNDER_LEVEL
