@@ -1136,7 +1136,9 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
             edge = float(geo.sorted_percentiles(np.sort(s[m]), 2)[0])
-            if not (risers_unseen and edge - (a + j * t) > LATE_TREAD_EDGE_M):
+            # (a tread of a few returns is no tread to trust: a ramp's ring arcs climb at regular
+            # heights too, HDL-32E 29113's first with 8 returns past its lattice nosing)
+            if not (risers_unseen and on_level(j) >= 2 * min_pts and edge - (a + j * t) > LATE_TREAD_EDGE_M):
                 return edge, True
         return a + j * t, False
 

@@ -818,6 +818,14 @@ def test_open_riser_treads_seen_past_their_fronts(seed):
     _assert_within_tol(stair, truth)
 
 
+# ... when the tread holds returns enough: a ramp's ring arcs lie at regular heights too, and with
+# its first arc's 8 returns taken for a tread seen past its front, HDL-32E 29113 (a 22 deg ramp)
+# became a flight of 3 steps
+def test_ramp_ring_arc_is_no_tread_seen_past_its_front():
+    frame = simulate(random_scene("ramp", 29113, "hdl32e"), "hdl32e", 29113)
+    assert detect(frame.points, Config(seed=29113)).staircases == []
+
+
 # a tilting laser pitched on a flight whose treads lie above it sees the risers ahead and the side
 # walls, no tread: the stair plane (URG 10097: 38 deg off up) passed for the level, with no voted
 # axis in the tilt cone to stand in for it. Risers and walls both stand upright: the up square to
