@@ -438,7 +438,8 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
                 # ground has nothing under it; the stair plane through a descending flight's
                 # nosings has the treads' backs a few centimetres under it (HDL-32E 16101: 2.1
                 # times its inliers). Its normals' agreement earns it nothing: there the nosings'
-                # ring arcs agreed with it (0.63), the floor 3.5 m down's far rings with the floor not at all
+                # ring arcs agreed with it (0.63), and the far rings of the floor 3.5 m down
+                # agreed with nothing
                 agree = 0.0
             scores.append(len(inliers) * (0.2 + agree))
             agreements.append(agree)
