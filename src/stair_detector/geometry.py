@@ -519,7 +519,9 @@ def _share_under(points: np.ndarray, up: np.ndarray, d: float) -> float:
     return float(np.count_nonzero(under) / n_on)
 
 
-MAX_SHARE_UNDER_LEVEL = 1.0  # a level with as many returns under it as on it is no ground (floors: 0)
+# a level with as many returns under it as on it is no ground: the first true level in each of 56
+# scenes of every kind had 0 (51 of them) to 0.19, the stair planes taken for levels 1.5 and 2.1
+MAX_SHARE_UNDER_LEVEL = 1.0
 UNDER_CELL_M = 0.25
 
 
