@@ -434,7 +434,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
             agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
-            if _share_under(sample, level, lsq_d * np.sign(lsq[2])) >= MAX_SHARE_UNDER_LEVEL:
+            if _share_under(sample, level, _depth_under_sensor(lsq, lsq_d)) >= MAX_SHARE_UNDER_LEVEL:
                 # ground has nothing under it; the stair plane through a descending flight's
                 # nosings has the treads' backs a few centimetres under it (HDL-32E 16101: 2.1
                 # times its inliers). Its normals' agreement earns it nothing: there the nosings'
