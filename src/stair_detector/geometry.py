@@ -452,25 +452,17 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
-    largest = order[0] if levels else None
     stood_in_for = None
-    thick = bool(levels) and agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M
-    if levels and (thick or _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M):
+    if levels:
+        largest = order[0]
+        thick = agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M
         # a level passing within NEAR_SENSOR_LEVEL_M of the sensor is no ground it stands over: the
         # stair plane of a flight going down from the landing (URG 26036: 7 cm under the sensor,
         # its tread strips' normals bent toward it by neighbourhoods across their edges)
-        stand_in = _treads_up_for(levels[0], sample, points, normals, level_axes)
-        if stand_in is not levels[0] and not thick:
-            # (a thick level's stand-in keeps the full margin: URG 10047's came out 2.3 deg worse)
-            stood_in_for = levels[0]
-        elif stand_in is levels[0] and thick and walls:
-            stand_in = _upright_up_for(levels[0], sample, normals, walls[0][0], upright_axes, cos_tilt)
-            if stand_in is not levels[0]:
-                # it stands in for the stair plane as the treads' up does for a level near the
-                # sensor: what clearly beats the plane and is sharper than it wins (URG 9087 and
-                # 20047 kept ups 0.7 and 0.2 deg off, where it was 2.7 and 1.2 deg off)
-                stood_in_for = levels[0]
-        levels[0] = stand_in
+        near_sensor = _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M
+        if thick or near_sensor:
+            levels[0], stood_in_for = _stand_in_for(levels[0], thick, sample, points, normals, level_axes,
+                                                    upright_axes, walls, cos_tilt)
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -530,6 +522,27 @@ def _depth_under_sensor(normal: np.ndarray, d: float) -> float:
     return float(d * np.sign(normal[2]))
 
 
+def _stand_in_for(level: np.ndarray, thick: bool, sample: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                  level_axes: list, upright_axes: list, walls: list, cos_tilt: float) -> tuple:
+    """(the up that stands in for a largest level that may be a stair plane, or the level itself;
+    the level when alternatives need only beat it, and the stand-in, clearly, else None).
+
+    The treads' up stands in first (`_treads_up_for`). A thick level's keeps the full margin over
+    itself (URG 10047's came out 2.3 deg worse with the reduced one). Without treads in view, a
+    thick level with a wall beside it takes the up square to the risers and the wall
+    (`_upright_up_for`) and the reduced margin: what clearly beats the plane and is sharper than
+    it wins (URG 9087 and 20047 kept ups 0.7 and 0.2 deg off, where it was 2.7 and 1.2 deg off).
+    """
+    treads_up = _treads_up_for(level, sample, points, normals, level_axes)
+    if treads_up is not level:
+        return treads_up, (None if thick else level)
+    if thick and walls:
+        upright_up = _upright_up_for(level, sample, normals, walls[0][0], upright_axes, cos_tilt)
+        if upright_up is not level:
+            return upright_up, level
+    return level, None
+
+
 def _treads_up_for(level: np.ndarray, sample: np.ndarray, points: np.ndarray, normals: np.ndarray,
                    level_axes: list) -> np.ndarray:
     """The treads' up in place of a largest level that may be a stair plane, or the level itself.
@@ -577,7 +590,7 @@ def _upright_up_for(level: np.ndarray, sample: np.ndarray, normals: np.ndarray, 
     up *= np.sign(up[2])
     cos_facing = np.cos(np.radians(UPRIGHT_FACING_DEG))
     upright = (np.abs(rows_times(normals, risers[0])) > cos_facing) | (np.abs(rows_times(normals, wall_normal)) > cos_facing)
-    if upright.sum() >= MIN_PIECE_POINTS:
+    if upright.sum() >= MIN_UPRIGHT_NORMALS:
         family = take_rows(normals, upright)
         _, vectors = np.linalg.eigh(family.T @ family)
         refined = vectors[:, 0] * np.sign(vectors[2, 0])  # the direction the normals least point along
@@ -590,6 +603,7 @@ def _upright_up_for(level: np.ndarray, sample: np.ndarray, normals: np.ndarray, 
 
 RISER_WALL_APART_DEG = 60.0  # a voted upright axis this far from the wall's normal is the risers'
 UPRIGHT_FACING_DEG = 15.0  # the normals of a riser or wall point along its axis within this
+MIN_UPRIGHT_NORMALS = 30  # fewer riser and wall normals leave the crossed axes unrefined
 
 
 def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndarray,
