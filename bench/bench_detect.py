@@ -21,7 +21,9 @@ Speed: median `detect()` time and the median of every stage (DetectionResult.sta
 process, one at a time (thesis: `--thesis-speed-frames`).
 
 By default `gravity` is not passed: the detector estimates up from the cloud. `--gravity` passes
-the truth's down vector, as a robot with an IMU or tf would. Writes out/bench/detect.json.
+the truth's down vector, as a robot with an IMU or tf would. `--sensor-height` sets
+`floor.sensor_height_m` to the truth's height of the sensor above its floor, as a robot that knows
+its mount would. Writes out/bench/detect.json.
 """
 from __future__ import annotations
 
@@ -76,8 +78,8 @@ def assembled_points(frame) -> np.ndarray:
     return np.vstack(chunks) if chunks else np.empty((0, 3))
 
 
-def _run(points: np.ndarray, method: str, seed: int, gravity) -> tuple:
-    cfg = config_from_dict({"method": method, "seed": int(seed)})
+def _run(points: np.ndarray, method: str, seed: int, gravity, sensor_height_m: float = 0.0) -> tuple:
+    cfg = config_from_dict({"method": method, "seed": int(seed), "floor": {"sensor_height_m": float(sensor_height_m)}})
     try:
         return detect(points, cfg, gravity=gravity), None
     except StairDetectorError as exc:
@@ -86,12 +88,19 @@ def _run(points: np.ndarray, method: str, seed: int, gravity) -> tuple:
         return empty, str(exc)
 
 
+def _sensor_height_m(truth) -> float:
+    """The truth's height of the cloud frame's origin above the floor plane under it (a robot's
+    known mount height; on a flight, the floor below it: the detector uses it on level ground only)."""
+    return float(truth.floor_plane[3])
+
+
 def run_scene(task: tuple) -> list:
     """Every (method, source) of one scene -> evaluate() rows with timing."""
-    kind, sensor, seed, methods, use_gravity, assembled = task
+    kind, sensor, seed, methods, use_gravity, assembled, use_height = task
     frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
     truth = frame.truth
     gravity = -np.asarray(truth.up, dtype=float) if use_gravity else None
+    sensor_height_m = _sensor_height_m(truth) if use_height else 0.0
     sources = [(sensor, frame.points)]
     if sensor == "urg04lx" and assembled:
         sources.append((ASSEMBLED, assembled_points(frame)))
@@ -99,7 +108,7 @@ def run_scene(task: tuple) -> list:
     for method in methods:
         for source, pts in sources:
             t0 = time.perf_counter()
-            result, error = _run(pts, method, seed, gravity)
+            result, error = _run(pts, method, seed, gravity, sensor_height_m)
             wall_ms = (time.perf_counter() - t0) * 1000.0
             row = accuracy.evaluate(result, truth)
             row.update(method=method, source=source, points=int(len(pts)), runtime_ms=round(wall_ms, 1),
@@ -162,6 +171,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--speed-frames", type=int, default=20, help="frames per sensor for the speed section")
     p.add_argument("--thesis-speed-frames", type=int, default=5, help="the same for the thesis method")
     p.add_argument("--gravity", action="store_true", help="pass the truth's gravity to detect()")
+    p.add_argument("--sensor-height", action="store_true",
+                   help="set floor.sensor_height_m to the truth's height of the sensor above its floor")
     p.add_argument("--no-assembled", action="store_true", help="skip the assembled-sweep source")
     p.add_argument("--out", default=OUT_JSON, help=f"JSON output (default {os.path.relpath(OUT_JSON, REPO)})")
     args = p.parse_args(argv)
@@ -179,7 +190,7 @@ def main(argv=None) -> int:
     for i, (kind, sensor, seed) in enumerate(scenes):
         ms = [m for m in methods if m != "thesis" or i < args.thesis_scenes]
         if ms:
-            tasks.append((kind, sensor, seed, ms, args.gravity, assembled))
+            tasks.append((kind, sensor, seed, ms, args.gravity, assembled, args.sensor_height))
     t_start = time.perf_counter()
     rows = []
     if args.jobs == 1:
@@ -198,11 +209,13 @@ def main(argv=None) -> int:
 
     sources = list(SENSORS) + ([ASSEMBLED] if assembled else [])
     report = {"args": vars(args), "methods": methods, "sources": sources, "gravity_given": args.gravity,
+              "sensor_height_given": args.sensor_height,
               "targets": {"rates": accuracy.RATE_TARGETS, "median_abs_error": accuracy.MEDIAN_TARGETS,
                           "p90_factor": accuracy.P90_FACTOR},
               "accuracy_seconds": round(accuracy_s, 1), "summary": {}, "checks": {}, "speed": [], "rows": rows}
     print(f"detection accuracy: {len(scenes)} simulated scenes (seeds {args.seed}..{args.seed + len(scenes) - 1}), "
           f"gravity {'given' if args.gravity else 'estimated from the cloud'}, "
+          f"sensor height {'given' if args.sensor_height else 'unknown'}, "
           f"sources {', '.join(sources)}; {accuracy_s:.0f} s")
     for method in methods:
         mrows = [r for r in rows if r["method"] == method]

@@ -14,6 +14,7 @@ floor:
   horizontal_tolerance_deg: 12.0  # a surface is horizontal within this angle of up
   max_sensor_tilt_deg: 45.0  # when up is estimated, prefer the candidate within this angle of the frame's +z
   min_points: 30  # a floor needs at least this many points
+  sensor_height_m: 0.0  # height of the cloud frame's origin above the floor the robot stands on, along up, when known (a fixed mount: the tf from base_footprint); the floor is then taken there even when none of it is in view. 0: unknown, the floor is the level seen nearest the sensor. Not used while the robot is tilted by slope_min_deg or more
 stairs:
   rise_min_m: 0.08  # smallest accepted step rise
   rise_max_m: 0.25  # largest accepted step rise
@@ -28,7 +29,7 @@ stairs:
   level_tolerance_m: 0.03  # points within this height of a tread level belong to it
   min_step_points: 8  # a step is seen when its tread and riser hold this many points
   max_rise_deviation_m: 0.04  # each step's rise may differ from the mean by this much
-  max_run_deviation_m: 0.1  # each step's run may differ from the mean by this much (1.5x about one nosing measured off)
+  max_run_deviation_m: 0.1  # each step's run may differ from the mean by this much; two runs about one nosing measured off, by 1.5 times this if they sum to two runs
   min_confidence: 0.3  # flights fitted with less confidence are not reported
 railing:
   enabled: true  # search for railings beside each flight

@@ -42,6 +42,11 @@ class FloorConfig:
     max_sensor_tilt_deg: float = _num(45.0, 0.0, 180.0,
                                       "when up is estimated, prefer the candidate within this angle of the frame's +z")
     min_points: int = _num(30, 3, 10**7, "a floor needs at least this many points")
+    sensor_height_m: float = _num(0.0, 0.0, 10.0,
+                                  "height of the cloud frame's origin above the floor the robot stands on, along up, "
+                                  "when known (a fixed mount: the tf from base_footprint); the floor is then taken "
+                                  "there even when none of it is in view. 0: unknown, the floor is the level seen "
+                                  "nearest the sensor. Not used while the robot is tilted by slope_min_deg or more")
 
 
 @dataclass

@@ -40,7 +40,8 @@ class _Timer:
 
     def lap(self, name: str) -> None:
         now = time.perf_counter()
-        self.stages[name] = round((now - self._t) * 1000.0, 2)
+        # (a stage run again, the flights on a second floor, adds to its time)
+        self.stages[name] = round(self.stages.get(name, 0.0) + (now - self._t) * 1000.0, 2)
         self._t = now
 
 
@@ -88,25 +89,22 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
         # a tilting laser pitched on a flight may see no level below it: the level nearest in view
         # (a tread ahead) stands in for the floor
         floor = _find_floor(g_pts, g_nrm, config, below_m=-1.0, pitched=pitched, level_ground=level_ground)
+    floors = [floor]
+    if config.floor.sensor_height_m > 0 and level_ground:
+        known = _floor_at_known_height(g_pts, g_nrm, config, floor, -config.floor.sensor_height_m)
+        if known is not floor:
+            # the floor at the known height first; where no flight stands on it, the level seen
+            # nearest is tried as before: a flight seen from above its top, its landing out of view,
+            # rises toward the sensor from the floor below (URG 24026, HDL-32E 9071)
+            floors = [known, floor]
     timer.lap("floor")
 
-    floor_result = None
-    floor_h = None
-    on_floor = np.zeros(len(pts), bool)
-    if floor is not None:
-        normal_g, d_g, on_floor = floor
-        # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
-        # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
-        # (the column, then its rows: twice as fast as both at once)
-        floor_h = float(geo.sorted_median(np.sort(g_pts[:, 2][on_floor])))
-        n_c = R.T @ normal_g
-        floor_result = Floor(plane=(*n_c, d_g), points=geo.take_rows(pts, on_floor))
-
-    flights = []
-    if floor_h is not None:
-        flights = _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer)
-    else:
-        timer.lap("flights")
+    floor_result, flights = _flights_on(floors[0], pts, g_pts, g_nrm, R, config, timer)
+    if not flights and len(floors) > 1:
+        # (the floor reported is the one the flights stand on; without a flight, the known one)
+        seen_floor, seen_flights = _flights_on(floors[1], pts, g_pts, g_nrm, R, config, timer)
+        if seen_flights:
+            floor_result, flights = seen_floor, seen_flights
     if config.railing.enabled:
         for stair, frame in flights:
             find_railings(stair, frame, g_pts, R, config.railing)
@@ -114,6 +112,19 @@ def detect_default(points: np.ndarray, config: Config, gravity: Optional[np.ndar
     staircases = [stair for stair, _ in flights]
     return DetectionResult(points_in=len(points), runtime_ms=0.0, floor=floor_result, staircases=staircases,
                            up=tuple(float(c) for c in up), method="default", stage_ms=timer.stages)
+
+
+def _flights_on(floor, pts, g_pts, g_nrm, R, config, timer) -> tuple:
+    """(the Floor result or None, [(Staircase, FlightFrame)]) of one floor (normal, d, inlier mask) or None."""
+    if floor is None:
+        timer.lap("flights")
+        return None, []
+    normal_g, d_g, on_floor = floor
+    # the level in the gravity frame, not the plane's height under the sensor: a plane fitted
+    # to a few ring arcs tilts by a degree or so, which is centimetres a flight away
+    floor_h = _floor_height(g_pts, floor)
+    floor_result = Floor(plane=(*(R.T @ normal_g), d_g), points=geo.take_rows(pts, on_floor))
+    return floor_result, _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer)
 
 
 LEVEL_BAND_MIN_WIDTH_M = 0.05  # RMS spread of a level band across its longest extent
@@ -211,6 +222,43 @@ def _levels_in_view(g_pts: np.ndarray, z: np.ndarray, sel: np.ndarray, below_m: 
     return levels
 
 
+def _floor_height(g_pts: np.ndarray, floor: tuple) -> float:
+    """The floor's height in the gravity frame: the median of its returns, or the plane's own
+    height when it holds none (a floor known to lie where the sensor sees none of it)."""
+    normal_g, d_g, on_floor = floor
+    if not on_floor.any():
+        return float(-d_g / normal_g[2])
+    # (the column, then its rows: twice as fast as both at once)
+    return float(geo.sorted_median(np.sort(g_pts[:, 2][on_floor])))
+
+
+def _floor_at_known_height(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, floor, height: float):
+    """The floor at a known `height` in the gravity frame (floor.sensor_height_m under the sensor).
+
+    The level found, when it lies there; else the plane fitted to the returns at that height; else
+    the plane at that height, however few returns it holds. An HDL-32E's lowest beam (30.7 deg down)
+    meets the ground 1.7 sensor heights out: on a small landing at the top of a flight the robot
+    sees none of the landing, and the nearest level in view is a tread or the floor below (11 of the
+    25 descending HDL-32E flights missed in the 30 bench sets 0 to 29000).
+    """
+    if floor is not None and abs(_floor_height(g_pts, floor) - height) <= SEEN_FLOOR_TOLERANCE_M:
+        return floor
+    fitted = _fit_floor_at(g_pts, g_nrm, config, height)
+    if fitted is not None and abs(_floor_height(g_pts, fitted) - height) <= FITTED_FLOOR_TOLERANCE_M:
+        return fitted
+    on_floor = np.abs(g_pts[:, 2] - height) < max(config.floor.ransac_distance_m, 0.02)
+    return np.array([0.0, 0.0, 1.0]), -height, on_floor
+
+
+# how far the floor may lie from the known sensor height (a mount's is known to a centimetre or two;
+# a tread one rise below, rise_min_m 8 cm, is no floor): the level found nearest, up to 5 cm (a
+# degree or two of up error moves a landing's returns by centimetres: URG 21096, 8036, 3.9 and 3.4
+# cm); a plane fitted to whatever lies at that height, walls among it, up to 3 cm (HDL-32E 29011:
+# 3.9 cm off in a band of wall returns, its landing unseen)
+SEEN_FLOOR_TOLERANCE_M = 0.05
+FITTED_FLOOR_TOLERANCE_M = 0.03
+
+
 def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: float, pitched: bool,
                 level_ground: bool):
     """(normal, d, inlier mask) of the floor in the gravity frame: the level the robot stands on.
@@ -259,6 +307,15 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     level = next((centre for centre, reach, count in levels
                   if one_rise[0] <= level - centre <= one_rise[1] and reach < best_reach + TREAD_OVER_FLOOR_REACH_M
                   and count > TREAD_OVER_FLOOR_COUNT_FACTOR * best_count), level)
+    return _fit_floor_at(g_pts, g_nrm, config, level)
+
+
+def _fit_floor_at(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, level: float):
+    """(normal, d, inlier mask) of the floor plane fitted to the returns within 6 cm of height
+    `level` in the gravity frame, or None when too few lie there."""
+    fc = config.floor
+    z = np.ascontiguousarray(g_pts[:, 2])
+    facing_up = g_nrm[:, 2] > np.cos(np.radians(fc.horizontal_tolerance_deg))
     near = np.abs(z - level) < 0.06
     cand = np.nonzero(near & (facing_up | (np.abs(g_nrm[:, 2]) > 0.5)))[0]
     if len(cand) < fc.min_points:
@@ -470,7 +527,7 @@ def _find_flights(g_pts, g_nrm, on_floor, floor_h, R, config, timer) -> list:
     # a robot that may stand on a flight sees the steps it has climbed behind it rise toward it
     # from the floor
     floor_reach = None
-    if _on_level_ground(R, cfg):
+    if _on_level_ground(R, cfg) and on_floor.any():  # (a floor known to lie out of view has no reach)
         floor_xy = geo.take_rows(g_pts, np.flatnonzero(on_floor))[:, :2]
         floor_reach = _reach_m(np.hypot(floor_xy[:, 0], floor_xy[:, 1]))
     seeds = _direction_seeds(g_pts, g_nrm, candidates[~tall], floor_h, cfg, floor_reach)

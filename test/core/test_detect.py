@@ -289,6 +289,69 @@ def test_known_gravity_gives_the_same_flight():
     _check(stair, frame.truth)
 
 
+def _with_sensor_height(seed: int, height_m: float) -> Config:
+    return config_from_dict({"seed": seed, "floor": {"sensor_height_m": float(height_m)}})
+
+
+def _floor_height_in_truth_frame_m(result, truth) -> float:
+    """How far below the sensor, along the truth's up, the reported floor plane lies."""
+    plane = np.array(result.floor.plane)
+    return float(plane[3] / (plane[:3] @ np.array(truth.up)))
+
+
+# an HDL-32E on a small landing sees none of it (its lowest beam meets the ground 1.7 sensor heights
+# out): the nearest level in view is a tread (13081, 22031) or the floor below (24081), and without
+# floor.sensor_height_m no flight is found there. Knowing its mount height, the robot takes the
+# landing where it must lie, seen (22031: 144 returns at its height, too few for a level) or not
+# (24081's treads are seen over 0.55 of their 0.94 m, the near part in the blind ring too: its
+# width is not measured, and the climb comes out 9 deg off)
+@pytest.mark.parametrize("seed, keys, climb_tol_deg", [(13081, tuple(TOL), 5.0), (22031, tuple(TOL), 5.0),
+                                                       (24081, ("rise_m", "run_m", "slope_deg"), 10.0)])
+def test_known_sensor_height_finds_the_flight_down_from_an_unseen_landing(seed, keys, climb_tol_deg):
+    frame = simulate(random_scene("descending", seed, "hdl32e"), "hdl32e", seed)
+    truth = frame.truth
+    result = detect(frame.points, _with_sensor_height(seed, truth.floor_plane[3]))
+    assert _floor_height_in_truth_frame_m(result, truth) == pytest.approx(truth.floor_plane[3], abs=0.03)
+    stair = _best(result)
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth, keys)
+    assert np.dot(stair.climb_direction, truth.climb_direction) > np.cos(np.radians(climb_tol_deg))
+    assert _first_nosing_off_m(stair, truth) < 0.3
+
+
+def test_known_sensor_height_with_no_return_there_gives_that_plane():
+    frame = simulate(random_scene("descending", 22031, "hdl32e"), "hdl32e", 22031)
+    truth = frame.truth
+    # every return within 10 cm of the landing's height dropped: the landing is wholly out of view
+    depth = frame.points @ np.array(truth.up) + truth.floor_plane[3]
+    points = frame.points[np.abs(depth) > 0.1]
+    result = detect(points, _with_sensor_height(22031, truth.floor_plane[3]))
+    assert len(result.floor.points) == 0
+    assert _floor_height_in_truth_frame_m(result, truth) == pytest.approx(truth.floor_plane[3], abs=0.03)
+    stair = _best(result)
+    assert stair.direction == "down" and abs(stair.steps - truth.steps_visible) <= 1
+    _assert_within_tol(stair, truth, keys=("rise_m", "run_m", "slope_deg"))
+
+
+@pytest.mark.parametrize("kind, seed, sensor", [("ascending", 0, "hdl32e"), ("descending", 1, "hdl32e"),
+                                                ("ascending", 2, "urg04lx"), ("descending", 6051, "urg04lx")])
+def test_known_sensor_height_leaves_a_floor_found_there_alone(kind, seed, sensor):
+    frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
+    unknown = detect(frame.points, Config(seed=seed))
+    known = detect(frame.points, _with_sensor_height(seed, frame.truth.floor_plane[3]))
+    assert known.floor.plane == unknown.floor.plane
+    assert [s.to_dict() for s in known.staircases] == [s.to_dict() for s in unknown.staircases]
+
+
+def test_known_sensor_height_is_not_used_on_a_flight():
+    # a robot pitched on the flight stands on a tread, not on the floor its mount height is over
+    frame = simulate(random_scene("pitched", 0, "hdl32e"), "hdl32e", 0)
+    unknown = detect(frame.points, Config(seed=0))
+    known = detect(frame.points, _with_sensor_height(0, 0.5))
+    assert known.floor.plane == unknown.floor.plane
+    assert [s.to_dict() for s in known.staircases] == [s.to_dict() for s in unknown.staircases]
+
+
 def test_floor_plane_matches_truth():
     frame = simulate(random_scene("ascending", 2, "hdl32e"), "hdl32e")
     result = detect(frame.points, Config())
