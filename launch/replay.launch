@@ -6,6 +6,7 @@
   <arg name="topic" default="/velodyne_points" doc="the bag's sensor_msgs/PointCloud2 topic"/>
   <arg name="config" default="$(find stair_detector)/cfg/stair_detector.yaml"/>
   <arg name="gravity_frame" default="" doc="tf frame whose -z is gravity; the bag must hold /tf for it"/>
+  <arg name="floor_frame" default="" doc="tf frame on the floor under the robot (base_footprint); the bag must hold /tf for it"/>
   <arg name="rviz" default="false"/>
   <arg name="fixed_frame" default="velodyne"/>
   <arg name="rate" default="1.0" doc="playback speed factor"/>
@@ -20,6 +21,7 @@
     <arg name="input" value="$(arg topic)"/>
     <arg name="config" value="$(arg config)"/>
     <arg name="gravity_frame" value="$(arg gravity_frame)"/>
+    <arg name="floor_frame" value="$(arg floor_frame)"/>
     <arg name="rviz" value="$(arg rviz)"/>
     <arg name="fixed_frame" value="$(arg fixed_frame)"/>
     <arg name="node_name" value="$(arg node_name)"/>

@@ -7,7 +7,9 @@
        doc="detector parameters, loaded into the node's private namespace"/>
   <arg name="gravity_frame" default=""
        doc="tf frame whose -z is gravity (base_footprint, odom...); empty: up is estimated from each cloud"/>
-  <arg name="gravity_timeout_s" default="0.05" doc="how long to wait for that tf, per cloud"/>
+  <arg name="floor_frame" default=""
+       doc="tf frame whose origin lies on the floor under the robot, z up (base_footprint): the cloud frame's height in it is floor.sensor_height_m; empty: as configured"/>
+  <arg name="gravity_timeout_s" default="0.05" doc="how long to wait for those tfs, per cloud"/>
   <arg name="rviz" default="false" doc="also start rviz with launch/stair_detector.rviz"/>
   <arg name="fixed_frame" default="velodyne" doc="rviz fixed frame (usually the cloud's frame_id)"/>
   <arg name="node_name" default="stair_detector"/>
@@ -17,6 +19,7 @@
     <remap from="input" to="$(arg input)"/>
     <rosparam command="load" file="$(arg config)"/>
     <param name="gravity_frame" type="str" value="$(arg gravity_frame)"/>
+    <param name="floor_frame" type="str" value="$(arg floor_frame)"/>
     <param name="gravity_timeout_s" type="double" value="$(arg gravity_timeout_s)"/>
   </node>
 

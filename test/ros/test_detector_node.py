@@ -182,6 +182,18 @@ def test_params_split_and_node_options():
     assert cfg.stairs.rise_min_m == 0.1
 
 
+def test_floor_frame_option():
+    overrides, node = dn.split_params({"floor_frame": "/base_footprint", "floor": {"sensor_height_m": 0.5}})
+    assert overrides == {"floor": {"sensor_height_m": 0.5}}
+    assert dn.read_options(node).floor_frame == "base_footprint"
+    assert dn.read_options({"floor_frame": ""}).floor_frame is None
+    with pytest.raises(ConfigError, match="~floor_frame"):
+        dn.read_options({"floor_frame": "base footprint"})
+    assert dn.sensor_height_from_translation(0.84) == 0.84
+    for no_mount in (0.0, -0.3, 11.0, float("nan")):
+        assert dn.sensor_height_from_translation(no_mount) is None
+
+
 def test_config_errors_name_the_ros_parameter():
     with pytest.raises(ConfigError) as info:
         dn.load_node_config({"stairs": {"rise_min_m": 5.0}})
@@ -468,6 +480,32 @@ def test_gravity_from_tf_and_fallback(ros, tmp_path):
     data = got["found"]["staircases"]["json"]
     assert angle_deg(data["up"], expected_up) < 3.0, (data["up"], expected_up.tolist(), estimated_up)
     assert data["staircases"]
+    assert_matches_truth(data["staircases"][0], frame.truth)
+
+
+def test_sensor_height_from_tf_finds_a_flight_down_from_an_unseen_landing(ros, tmp_path):
+    # A lidar on a landing it does not see (simulated scene 22031: 0.97 m over it, its lowest beam
+    # meets the ground 1.6 m out, past the landing's edge): tf's base_footprint -> velodyne gives
+    # the height over the floor the robot stands on (core: test_known_sensor_height_*)
+    start_launch, start_probe = ros
+    probe = start_probe()
+    launch = start_launch(LAUNCH, *config_args(tmp_path), "gravity_frame:=base_footprint",
+                          "floor_frame:=base_footprint")
+    connect(probe, launch)
+    frame = sim_frame("descending", 22031)
+    height = float(frame.truth.floor_plane[3])
+    level = rotation_between(frame.truth.up, [0.0, 0.0, 1.0])  # the mount's rotation is the identity
+    npz = save_cloud(tmp_path / "landing.npz", frame.points @ level.T, frame.fields)
+
+    publish_and_wait(probe, launch, npz, ("staircases",))  # no tf yet: warned, as configured
+    assert any("no tf" in rec["msg"] and "~floor_frame" in rec["msg"] for rec in probe("rosout")["rosout"])
+
+    assert probe("static_tf", parent="base_footprint", child=FRAME, quaternion_xyzw=[0.0, 0.0, 0.0, 1.0],
+                 translation=[0.0, 0.0, height])["ok"]
+    time.sleep(0.5)
+    data = publish_and_wait(probe, launch, npz, ("staircases",))["found"]["staircases"]["json"]
+    assert data["floor"]["plane"][3] == pytest.approx(height, abs=0.03)
+    assert data["staircases"], data
     assert_matches_truth(data["staircases"][0], frame.truth)
 
 

@@ -15,19 +15,23 @@ Topics (names relative to the node's namespace; `~` = private):
 
 Parameters: the private namespace holds the detector configuration (the keys of
 `stair_detector.config.Config`, nested: `~stairs/rise_min_m`...; the launch file loads
-cfg/stair_detector.yaml there) plus two node-only keys: `~gravity_frame` (tf frame whose -z is
-gravity, e.g. base_footprint; empty: estimate up from the cloud) and `~gravity_timeout_s` (tf
-wait per cloud, default 0.05). A bad parameter is fatal at start (exit code 1, key in the message).
+cfg/stair_detector.yaml there) plus three node-only keys: `~gravity_frame` (tf frame whose -z is
+gravity, e.g. base_footprint; empty: estimate up from the cloud), `~floor_frame` (tf frame whose
+origin lies on the floor the robot stands on, z up, e.g. base_footprint: the cloud frame's height
+in it is `floor.sensor_height_m` for each cloud; empty: that key as configured) and
+`~gravity_timeout_s` (tf wait per cloud and frame, default 0.05). A bad parameter is fatal at
+start (exit code 1, key in the message).
 """
 from __future__ import annotations
 
 import collections
+import math
 import re
 import statistics
 import threading
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
@@ -47,10 +51,11 @@ from stair_detector.io.pointcloud2 import CloudError, decode
 from stair_detector.ros import messages
 
 __all__ = ["NodeOptions", "split_params", "read_options", "param_name", "gravity_from_rotation",
+           "sensor_height_from_translation",
            "error_kind", "DetectorNode", "main", "NODE_ONLY_PARAMS", "BUFF_SIZE"]
 
 NODE_NAME = "stair_detector"
-NODE_ONLY_PARAMS = ("gravity_frame", "gravity_timeout_s")
+NODE_ONLY_PARAMS = ("gravity_frame", "floor_frame", "gravity_timeout_s")
 # rospy's receive chunk: a 2-million-point cloud of up to 48 bytes a point (x y z intensity ring
 # time and padding) arrives in one read instead of thousands.
 BUFF_SIZE = 2_000_000 * 48
@@ -63,6 +68,7 @@ WINDOW = 50  # processing times / latencies kept for the diagnostics
 @dataclass
 class NodeOptions:
     gravity_frame: Optional[str] = None
+    floor_frame: Optional[str] = None
     gravity_timeout_s: float = 0.05
 
 
@@ -81,12 +87,14 @@ def split_params(params: Mapping[str, Any]) -> Tuple[dict, dict]:
 def read_options(node_params: Mapping[str, Any]) -> NodeOptions:
     """NodeOptions from the node-only parameters, or ConfigError naming the parameter."""
     opts = NodeOptions()
-    frame = node_params.get("gravity_frame")
-    if frame is not None:
-        if not isinstance(frame, str) or any(c.isspace() for c in frame):
-            raise ConfigError(f"~gravity_frame: {frame!r} is not allowed; expected a tf frame name "
-                              f"(or empty to estimate up from the cloud)")
-        opts.gravity_frame = frame.strip("/") or None
+    for key, empty_means in (("gravity_frame", "to estimate up from the cloud"),
+                             ("floor_frame", "to use floor.sensor_height_m as configured")):
+        frame = node_params.get(key)
+        if frame is not None:
+            if not isinstance(frame, str) or any(c.isspace() for c in frame):
+                raise ConfigError(f"~{key}: {frame!r} is not allowed; expected a tf frame name "
+                                  f"(or empty {empty_means})")
+            setattr(opts, key, frame.strip("/") or None)
     timeout = node_params.get("gravity_timeout_s")
     if timeout is not None:
         if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not (0.0 <= timeout <= 10.0):
@@ -122,6 +130,13 @@ def gravity_from_rotation(quaternion_xyzw) -> np.ndarray:
     q = np.asarray(quaternion_xyzw, dtype=float)
     r = quat_to_matrix(q) if np.any(q) else np.eye(3)  # tf's all-zero quaternion: no rotation
     return r.T @ np.array([0.0, 0.0, -1.0])
+
+
+def sensor_height_from_translation(z_m: float) -> Optional[float]:
+    """floor.sensor_height_m from tf's translation cloud frame -> floor frame (the cloud frame's
+    origin in the floor frame): its z, or None when no sensor could be mounted there."""
+    z_m = float(z_m)
+    return z_m if math.isfinite(z_m) and 0.0 < z_m <= 10.0 else None
 
 
 def error_kind(exc: BaseException) -> str:
@@ -177,7 +192,7 @@ class DetectorNode:
 
     def __init__(self, config: Config, options: NodeOptions) -> None:
         self._init_state(config, options)
-        if options.gravity_frame:
+        if options.gravity_frame or options.floor_frame:
             import tf2_ros  # only when asked for: the listener subscribes to /tf and /tf_static
             self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
             self._tf_listener = tf2_ros.TransformListener(self.tf_buffer)
@@ -209,6 +224,7 @@ class DetectorNode:
         self._error_log: dict = {}  # kind -> [last monotonic time logged, occurrences since]
         self._marker_keys: messages.MarkerKeys = set()
         self.tf_buffer = None
+        self._tf_warned_at: dict = {}  # parameter -> monotonic time of its last missing-tf warning
         self.source = ""
 
     # ------------------------------------------------------------------ threads
@@ -268,8 +284,9 @@ class DetectorNode:
             if len(cloud) == 0:
                 raise BadCloud(f"all {cloud.height * cloud.width} points are NaN or infinite")
             gravity = self.gravity_for(msg.header)
+            config = self.config_for(msg.header)
             t_detect = time.monotonic()
-            result = detect(cloud.xyz, self.config, gravity)
+            result = detect(cloud.xyz, config, gravity)
             detect_ms = (time.monotonic() - t_detect) * 1000.0
         except (CloudError, DetectionError, BadCloud) as exc:
             self._refuse(msg, exc)
@@ -309,28 +326,51 @@ class DetectorNode:
 
     def gravity_for(self, header: Header) -> Optional[np.ndarray]:
         """Gravity in the cloud frame from tf, or None (estimate) with a throttled warning."""
-        if self.tf_buffer is None:
+        tf = self._transform_to(self.options.gravity_frame, "~gravity_frame", header, "estimating up from the cloud")
+        if tf is None:
+            return None
+        q = tf.transform.rotation
+        return gravity_from_rotation((q.x, q.y, q.z, q.w))
+
+    def config_for(self, header: Header) -> Config:
+        """The configuration with floor.sensor_height_m from tf (`~floor_frame`), or as configured."""
+        tf = self._transform_to(self.options.floor_frame, "~floor_frame", header,
+                                "floor.sensor_height_m as configured")
+        if tf is None:
+            return self.config
+        height = sensor_height_from_translation(tf.transform.translation.z)
+        if height is None:
+            rospy.logwarn_throttle(TF_WARN_PERIOD_S, f"the cloud frame lies {tf.transform.translation.z:.3f} m above "
+                                                     f"~floor_frame '{self.options.floor_frame}', outside (0, 10] m; "
+                                                     f"floor.sensor_height_m as configured")
+            return self.config
+        return replace(self.config, floor=replace(self.config.floor, sensor_height_m=height))
+
+    def _transform_to(self, target: Optional[str], param: str, header: Header, fallback: str):
+        """tf's transform of the cloud frame into `target` at the cloud's stamp (else the newest),
+        or None with a throttled warning naming `param` and what is done instead."""
+        if self.tf_buffer is None or not target:
             return None
         import tf2_ros
 
         source = header.frame_id.lstrip("/")
-        target = self.options.gravity_frame
         timeout = rospy.Duration(self.options.gravity_timeout_s)
         try:
             if not source:
                 raise tf2_ros.TransformException("the cloud has an empty frame_id")
             try:
-                tf = self.tf_buffer.lookup_transform(target, source, header.stamp, timeout)
+                return self.tf_buffer.lookup_transform(target, source, header.stamp, timeout)
             except tf2_ros.ExtrapolationException:
-                # Not (yet) at the cloud's stamp: the newest rotation is a fine estimate of gravity.
-                tf = self.tf_buffer.lookup_transform(target, source, rospy.Time(0))
+                # Not (yet) at the cloud's stamp: the newest transform is a fine estimate of a mount.
+                return self.tf_buffer.lookup_transform(target, source, rospy.Time(0))
         except tf2_ros.TransformException as exc:
-            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            rospy.logwarn_throttle(TF_WARN_PERIOD_S, f"no tf from '{source}' to ~gravity_frame '{target}' "
-                                                     f"({reason}); estimating up from the cloud")
+            # throttled per parameter: rospy's logwarn_throttle keys on the calling line, which both share
+            now = time.monotonic()
+            if now - self._tf_warned_at.get(param, -np.inf) >= TF_WARN_PERIOD_S:
+                self._tf_warned_at[param] = now
+                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                rospy.logwarn(f"no tf from '{source}' to {param} '{target}' ({reason}); {fallback}")
             return None
-        q = tf.transform.rotation
-        return gravity_from_rotation((q.x, q.y, q.z, q.w))
 
     # ------------------------------------------------------------------ errors
 
