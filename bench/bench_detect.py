@@ -79,7 +79,8 @@ def assembled_points(frame) -> np.ndarray:
 
 
 def _run(points: np.ndarray, method: str, seed: int, gravity, sensor_height_m: float = 0.0) -> tuple:
-    cfg = config_from_dict({"method": method, "seed": int(seed), "floor": {"sensor_height_m": float(sensor_height_m)}})
+    cfg = config_from_dict({"method": method, "seed": int(seed),
+                            "floor": {"sensor_height_m": float(sensor_height_m)}})
     try:
         return detect(points, cfg, gravity=gravity), None
     except StairDetectorError as exc:

@@ -451,10 +451,10 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         rest, rest_n = take_rows(rest, keep), take_rows(rest_n, keep)
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
-    # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
     stood_in_for = None
     if levels:
         largest = order[0]
+        # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
         thick = agreements[largest] < STAIR_PLANE_AGREE and _rms_distance(*level_fits[largest]) >= STAIR_PLANE_RMS_M
         # a level passing within NEAR_SENSOR_LEVEL_M of the sensor is no ground it stands over: the
         # stair plane of a flight going down from the landing (URG 26036: 7 cm under the sensor,

@@ -361,7 +361,8 @@ class DetectorNode:
             try:
                 return self.tf_buffer.lookup_transform(target, source, header.stamp, timeout)
             except tf2_ros.ExtrapolationException:
-                # Not (yet) at the cloud's stamp: the newest transform is a fine estimate of a mount.
+                # Not (yet) at the cloud's stamp: the newest transform is a fine estimate (gravity and a
+                # mount change slowly).
                 return self.tf_buffer.lookup_transform(target, source, rospy.Time(0))
         except tf2_ros.TransformException as exc:
             # throttled per parameter: rospy's logwarn_throttle keys on the calling line, which both share
