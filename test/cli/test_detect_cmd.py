@@ -80,6 +80,28 @@ def test_up_argument_and_its_errors(scene_pcd):
     assert bad.returncode == 2 and "X,Y,Z" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_sensor_height_argument_and_its_errors(tmp_path):
+    # an HDL-32E on a landing it does not see (core: test_known_sensor_height_*)
+    frame = simulate(random_scene("descending", 22031, "hdl32e"), "hdl32e", 22031)
+    path = tmp_path / "landing.pcd"
+    write_pcd(str(path), frame.points, frame.fields)
+    height = float(frame.truth.floor_plane[3])
+    good = run_cli("detect", str(path), "--sensor-height", f"{height:.3f}")
+    assert good.returncode == 0, good.stderr
+    data = json.loads(good.stdout)
+    assert data["floor"]["plane"][3] == pytest.approx(height, abs=0.03)
+    assert [s["direction"] for s in data["staircases"]] == ["down"]
+    assert data["staircases"][0]["steps"] == frame.truth.steps_visible
+    dumped = yaml.safe_load(run_cli("config", "--sensor-height", "0.84").stdout)
+    assert dumped["floor"]["sensor_height_m"] == 0.84
+    out_of_range = run_cli("detect", str(path), "--sensor-height", "-1")
+    assert out_of_range.returncode == 2 and out_of_range.stderr.strip().count("\n") == 0, out_of_range.stderr
+    assert "floor.sensor_height_m" in out_of_range.stderr
+    not_a_number = run_cli("detect", str(path), "--sensor-height", "abc")  # argparse's usage error
+    assert not_a_number.returncode == 2 and "Traceback" not in not_a_number.stderr
+    assert "--sensor-height" in not_a_number.stderr.strip().splitlines()[-1]
+
+
 def test_bad_config_file_names_the_key(scene_pcd, tmp_path):
     path, _ = scene_pcd
     cfg = tmp_path / "bad.yaml"

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from stair_detector.cli.common import add_config_argument, parse_vector
+from stair_detector.cli.common import add_config_argument, config_from_args, parse_vector
 from stair_detector.errors import StairDetectorError
 
 
@@ -72,13 +72,12 @@ def describe(summary) -> str:
 
 def run(args) -> int:
     from stair_detector.io.analyze import analyze_bag
-    from stair_detector.io.config_file import load_config
 
     if args.start is not None and args.end is not None and args.end < args.start:
         raise StairDetectorError(f"--end {args.end} is before --start {args.start}")
     if args.write_bag and len(args.bags) > 1:
         raise StairDetectorError("--write-bag takes one BAG; analyse the bags one by one")
-    config = load_config(args.config, method=args.method)
+    config = config_from_args(args)
     failed = 0
     for bag in args.bags:
         if args.out is None:

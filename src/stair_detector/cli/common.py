@@ -20,3 +20,14 @@ def parse_vector(text: str) -> np.ndarray:
 def add_config_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="YAML", help="YAML file overriding the defaults")
     parser.add_argument("--method", choices=("default", "thesis"), help="override the config's method")
+    parser.add_argument("--sensor-height", type=float, metavar="METRES",
+                        help="override floor.sensor_height_m: the cloud frame's height above the floor the robot "
+                             "stands on, when known (0: unknown)")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The Config of --config, then --method and --sensor-height; ConfigError naming the key."""
+    from stair_detector.io.config_file import load_config
+
+    overrides = None if args.sensor_height is None else {"floor": {"sensor_height_m": args.sensor_height}}
+    return load_config(args.config, overrides=overrides, method=args.method)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from stair_detector.cli.common import add_config_argument
-from stair_detector.io.config_file import dump_config, load_config
+from stair_detector.cli.common import add_config_argument, config_from_args
+from stair_detector.io.config_file import dump_config
 
 
 def add_parser(sub) -> None:
@@ -15,6 +15,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    cfg = load_config(args.config, method=args.method)
+    cfg = config_from_args(args)
     sys.stdout.write(dump_config(cfg))
     return 0

@@ -6,7 +6,7 @@ import logging
 import os
 import sys
 
-from stair_detector.cli.common import add_config_argument, parse_vector
+from stair_detector.cli.common import add_config_argument, config_from_args, parse_vector
 from stair_detector.errors import StairDetectorError
 
 log = logging.getLogger("stair_detector.detect")
@@ -24,10 +24,9 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from stair_detector.detect import detect
-    from stair_detector.io.config_file import load_config
     from stair_detector.io.files import finite_or_none, read_cloud, write_pcd
 
-    cfg = load_config(args.config, method=args.method)
+    cfg = config_from_args(args)
     gravity = None if args.up is None else -args.up
     failed = 0
     for path in args.files:
