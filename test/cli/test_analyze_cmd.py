@@ -138,7 +138,10 @@ def test_write_bag_is_read_by_debian_rosbag(small_bag, tmp_path, capsys):
 
 
 _SLOW_MAIN = """
-import sys, time
+import signal, sys, time
+# Ctrl-C raises KeyboardInterrupt even when the test runs under a shell that started it in the
+# background: such a shell ignores SIGINT, and Python keeps an inherited SIG_IGN
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import stair_detector.detect as d
 _detect = d.detect
 def slow(*args, **kwargs):  # long enough frames to interrupt in the middle of the bag
@@ -151,7 +154,8 @@ sys.exit(main(sys.argv[1:]))
 
 
 def test_ctrl_c_leaves_a_valid_frames_jsonl(tmp_path):
-    bag = write_cloud_bag(tmp_path / "long.bag", [staircase_cloud(spacing=0.08, seed=i) for i in range(30)])
+    frames = 30
+    bag = write_cloud_bag(tmp_path / "long.bag", [staircase_cloud(spacing=0.08, seed=i) for i in range(frames)])
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
     proc = subprocess.Popen([sys.executable, "-c", _SLOW_MAIN, "analyze", str(bag), "--out", str(out), "--quiet",
@@ -174,7 +178,7 @@ def test_ctrl_c_leaves_a_valid_frames_jsonl(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err
     records = _lines(out / "frames.jsonl")  # every line is whole JSON
-    assert 2 <= len(records) < 30
+    assert 2 <= len(records) < frames
     assert [r["frame_index"] for r in records] == list(range(len(records)))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["frames"]["processed"] == len(records)
