@@ -243,7 +243,7 @@ def _floor_at_known_height(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config,
     """
     if floor is not None and abs(_floor_height(g_pts, floor) - height) <= SEEN_FLOOR_TOLERANCE_M:
         return floor
-    fitted = _fit_floor_at(g_pts, g_nrm, config, height)
+    fitted = _fit_floor_at(g_pts, g_nrm, config, height, *_heights_and_facing_up(g_pts, g_nrm, config))
     if fitted is not None and abs(_floor_height(g_pts, fitted) - height) <= FITTED_FLOOR_TOLERANCE_M:
         return fitted
     on_floor = np.abs(g_pts[:, 2] - height) < max(config.floor.ransac_distance_m, 0.02)
@@ -271,9 +271,7 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     tread nearest, and the floor it stands on one rise below, with far more returns: the floor.
     """
     fc = config.floor
-    z = np.ascontiguousarray(g_pts[:, 2])
-    cos_h = np.cos(np.radians(fc.horizontal_tolerance_deg))
-    facing_up = g_nrm[:, 2] > cos_h
+    z, facing_up = _heights_and_facing_up(g_pts, g_nrm, config)
     below = z < -below_m
     if below.sum() < fc.min_points:
         return None
@@ -307,15 +305,22 @@ def _find_floor(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, below_m: f
     level = next((centre for centre, reach, count in levels
                   if one_rise[0] <= level - centre <= one_rise[1] and reach < best_reach + TREAD_OVER_FLOOR_REACH_M
                   and count > TREAD_OVER_FLOOR_COUNT_FACTOR * best_count), level)
-    return _fit_floor_at(g_pts, g_nrm, config, level)
+    return _fit_floor_at(g_pts, g_nrm, config, level, z, facing_up)
 
 
-def _fit_floor_at(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, level: float):
+def _heights_and_facing_up(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config) -> tuple:
+    """(every return's height in the gravity frame, contiguous; whether its normal is within
+    floor.horizontal_tolerance_deg of up)."""
+    cos_h = np.cos(np.radians(config.floor.horizontal_tolerance_deg))
+    return np.ascontiguousarray(g_pts[:, 2]), g_nrm[:, 2] > cos_h
+
+
+def _fit_floor_at(g_pts: np.ndarray, g_nrm: np.ndarray, config: Config, level: float, z: np.ndarray,
+                  facing_up: np.ndarray):
     """(normal, d, inlier mask) of the floor plane fitted to the returns within 6 cm of height
-    `level` in the gravity frame, or None when too few lie there."""
+    `level` in the gravity frame, or None when too few lie there; `z` and `facing_up` as
+    _heights_and_facing_up gives them, passed in so that _find_floor computes them once."""
     fc = config.floor
-    z = np.ascontiguousarray(g_pts[:, 2])
-    facing_up = g_nrm[:, 2] > np.cos(np.radians(fc.horizontal_tolerance_deg))
     near = np.abs(z - level) < 0.06
     cand = np.nonzero(near & (facing_up | (np.abs(g_nrm[:, 2]) > 0.5)))[0]
     if len(cand) < fc.min_points:
