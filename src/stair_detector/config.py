@@ -17,6 +17,17 @@ class ConfigError(StairDetectorError):
     """A configuration key is unknown, of the wrong type or out of range."""
 
 
+MAX_SENSOR_HEIGHT_M = 10.0  # floor.sensor_height_m's bound: no robot carries its sensor higher
+
+
+def sensor_height_from_translation(z_m: float) -> float | None:
+    """floor.sensor_height_m from tf's translation cloud frame -> floor frame (the cloud frame's
+    origin in the floor frame): its z, or None when no sensor could be mounted there. 0, which
+    the key takes for "unknown", is refused too: from tf it would put the sensor on the floor."""
+    z_m = float(z_m)
+    return z_m if math.isfinite(z_m) and 0.0 < z_m <= MAX_SENSOR_HEIGHT_M else None
+
+
 def _num(default, lo=None, hi=None, doc=""):
     return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
 
@@ -42,7 +53,7 @@ class FloorConfig:
     max_sensor_tilt_deg: float = _num(45.0, 0.0, 180.0,
                                       "when up is estimated, prefer the candidate within this angle of the frame's +z")
     min_points: int = _num(30, 3, 10**7, "a floor needs at least this many points")
-    sensor_height_m: float = _num(0.0, 0.0, 10.0,
+    sensor_height_m: float = _num(0.0, 0.0, MAX_SENSOR_HEIGHT_M,
                                   "height of the cloud frame's origin above the floor the robot stands on, along up, "
                                   "when known (a fixed mount: the tf from base_footprint); the floor is then taken "
                                   "there even when none of it is in view. 0: unknown, the floor is the level seen "

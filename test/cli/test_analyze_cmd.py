@@ -198,3 +198,19 @@ def test_demo_simulates_analyses_and_compares(tmp_path, capsys):
     assert float(rows["width"][4]) == pytest.approx(1.2)
     assert f"report:  {work / 'sample' / 'report.png'}" in out
     assert (work / "sample" / "report.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tf_frame_options_reach_the_analysis_and_a_missing_frame_is_one_line(tmp_path, capsys):
+    from stair_detector.io.recording import write_simulated_bag
+    bag = tmp_path / "tf.bag"
+    write_simulated_bag(bag, seed=0, n_frames=1, tf=True)
+    out = tmp_path / "out"
+    assert main(["analyze", str(bag), "--out", str(out), "--quiet", "--gravity-frame", "base_footprint",
+                 "--floor-frame", "base_footprint"]) == 0
+    (record,) = _lines(out / "frames.jsonl")
+    assert record["priors"] == {"gravity_from": "tf", "sensor_height_m": 0.8}
+    capsys.readouterr()
+    assert main(["analyze", str(bag), "--out", str(out), "--quiet", "--floor-frame", "base_link"]) == 2
+    _one_line_error(capsys.readouterr().err, "tf.bag", "floor_frame 'base_link'", "base_footprint, odom, velodyne")
+    assert main(["analyze", str(bag), "--out", str(out), "--quiet", "--up", "0,0,1", "--gravity-frame", "odom"]) == 2
+    _one_line_error(capsys.readouterr().err, "--up or --gravity-frame, not both")

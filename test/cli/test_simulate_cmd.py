@@ -64,15 +64,16 @@ def test_same_seed_same_files(tmp_path):
 def test_bag_is_handed_to_the_recording_module(tmp_path, monkeypatch, capsys):
     calls = []
 
-    def write_simulated_bag(path, sensor, seed):
-        calls.append((path, sensor, seed))
+    def write_simulated_bag(path, sensor, seed, tf):
+        calls.append((path, sensor, seed, tf))
         return {"frames": 3}
 
     monkeypatch.setitem(sys.modules, "stair_detector.io.recording",
                         types.SimpleNamespace(write_simulated_bag=write_simulated_bag))
     bag = str(tmp_path / "x.bag")
     assert run_cli(["--bag", bag, "--sensor", "urg04lx", "--seed", "9"]) == 0
-    assert calls == [(bag, "urg04lx", 9)]
+    assert run_cli(["--bag", bag, "--tf"]) == 0
+    assert calls == [(bag, "urg04lx", 9, False), (bag, "hdl32e", 0, True)]
     assert not (tmp_path / "scene.pcd").exists()
     assert "frames=3" in capsys.readouterr().out
 

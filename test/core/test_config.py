@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from stair_detector.config import Config, ConfigError, config_from_dict, describe
+from stair_detector.config import (MAX_SENSOR_HEIGHT_M, Config, ConfigError, config_from_dict, describe,
+                                   sensor_height_from_translation)
 from stair_detector.io.config_file import dump_config, load_config
 
 
@@ -59,3 +60,13 @@ def test_dump_then_load_is_identity(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text(dump_config(cfg))
     assert load_config(str(path)) == cfg
+
+
+def test_sensor_height_from_a_tf_translation_is_a_mount_or_none():
+    assert sensor_height_from_translation(0.84) == 0.84
+    assert sensor_height_from_translation(MAX_SENSOR_HEIGHT_M) == MAX_SENSOR_HEIGHT_M
+    # 0 is the key's "unknown"; from tf it would be a sensor lying on the floor
+    for no_mount in (0.0, -0.3, MAX_SENSOR_HEIGHT_M + 1.0, float("nan"), float("inf")):
+        assert sensor_height_from_translation(no_mount) is None
+    with pytest.raises(ConfigError, match="sensor_height_m"):
+        config_from_dict({"floor": {"sensor_height_m": MAX_SENSOR_HEIGHT_M + 1.0}})

@@ -7,7 +7,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, STRING, BagWriter, string_msg, typestore
+from stair_detector.io.bags import (LASERSCAN, POINTCLOUD2, STRING, BagReader, BagWriter, string_msg,
+                                    transform_stamped, typestore)
 from stair_detector.io.pointcloud2 import to_rosbags
 
 T0_S = 1_600_000_000
@@ -114,3 +115,36 @@ def unindex(src, dst) -> Path:
     assert index_pos, "no index_pos in the bag header"
     Path(dst).write_bytes(bytes(data[:index_pos]))
     return Path(dst)
+
+
+def copy_bag(src, dst, change) -> Path:
+    """src's messages into dst in order, each through change(topic, msg) -> msg, or None to drop it."""
+    with BagReader(src) as bag, BagWriter(dst) as out:
+        kinds = {t.name: t.msgtype for t in bag.topics}
+        for m in bag.messages(list(kinds)):
+            msg = change(m.topic, m.deserialize())
+            if msg is not None:
+                out.write_msg(m.topic, kinds[m.topic], m.time_ns, msg, latching=m.topic == "/tf_static")
+    return Path(dst)
+
+
+def miscalibrate_mount(src, dst, roll_deg: float) -> np.ndarray:
+    """src copied to dst with its /tf_static mount turned by roll_deg about the sensor's x (a mount
+    calibrated wrong); returns the 4x4 mount written."""
+    from stair_detector.assembler import make_transform
+    a = np.radians(roll_deg)
+    turn = np.array([[1, 0, 0, 0], [0, np.cos(a), -np.sin(a), 0], [0, np.sin(a), np.cos(a), 0], [0, 0, 0, 1.0]])
+    mounts = []
+
+    def turned(topic, msg):
+        if topic != "/tf_static":
+            return msg
+        t = msg.transforms[0]
+        q, tr = t.transform.rotation, t.transform.translation
+        mounts.append(make_transform([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]) @ turn)
+        return typestore().types["tf2_msgs/msg/TFMessage"](
+            transforms=[transform_stamped(t.header.stamp, t.header.frame_id, t.child_frame_id, mounts[-1])])
+
+    copy_bag(src, dst, turned)
+    (mount,) = mounts
+    return mount

@@ -9,7 +9,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from bag_helpers import (RISE_M, RUN_M, STEPS, WIDTH_M, cloud_msg, staircase_cloud, truncate, write_cloud_bag)
+from bag_helpers import (RISE_M, RUN_M, STEPS, WIDTH_M, cloud_msg, copy_bag, miscalibrate_mount, staircase_cloud,
+                         truncate, write_cloud_bag)
 from stair_detector.io.analyze import CSV_COLUMNS, analyze_bag, track_staircases
 from stair_detector.io.bags import (FLOOR_TOPIC, POINTCLOUD2, RESULT_TOPIC, STAIRS_TOPIC, BagError, BagReader,
                                     BagWriter)
@@ -297,3 +298,92 @@ def test_tilting_laser_recording_goes_through_the_assembler(tmp_path):
     assert st is not None and st["direction"] == truth["direction"]
     assert st["parameters"]["rise_m"]["median"] == pytest.approx(truth["rise_m"], abs=0.02)
     assert st["parameters"]["run_m"]["median"] == pytest.approx(truth["run_m"], abs=0.03)
+
+
+# ----------------------------------------------------------------------- gravity and height from tf
+
+@pytest.fixture(scope="module")
+def tf_recording(tmp_path_factory):
+    """The sample drive with the sensor mounted pitched and rolled, and the tf a robot publishes."""
+    from dataclasses import replace
+    from stair_detector.io.recording import sample_scene, write_simulated_bag
+    spec = replace(sample_scene(0), sensor_pitch_deg=6.0, sensor_roll_deg=-3.0)
+    path = tmp_path_factory.mktemp("tfrec") / "tf.bag"
+    return path, write_simulated_bag(path, seed=0, n_frames=3, spec=spec, tf=True)
+
+
+def test_simulated_recording_with_tf_reads_back_with_both_readers(tf_recording):
+    path, truth = tf_recording
+    assert truth["tf"] == {"odom_frame": "odom", "base_frame": "base_footprint"}
+    with BagReader(path) as bag:
+        assert {t.name: t.count for t in bag.topics} == {"/velodyne_points": 3, "/tf": 3, "/tf_static": 1}
+    rosbag = pytest.importorskip("rosbag", reason="Debian's python3-rosbag is part of `make setup`")
+    with rosbag.Bag(str(path)) as bag:
+        tf = [(topic, msg.transforms[0]) for topic, msg, _ in bag.read_messages(topics=["/tf", "/tf_static"])]
+    mount = next(t for topic, t in tf if topic == "/tf_static")
+    assert (mount.header.frame_id, mount.child_frame_id) == ("base_footprint", "velodyne")
+    assert mount.transform.translation.z == pytest.approx(truth["spec"]["sensor_height_m"], abs=1e-9)
+    odom = [t for topic, t in tf if topic == "/tf"]
+    assert [(t.header.frame_id, t.child_frame_id) for t in odom] == [("odom", "base_footprint")] * 3
+    assert all(t.transform.translation.z == 0.0 for t in odom)  # base_footprint lies on the floor
+
+
+def test_gravity_and_sensor_height_come_from_the_bags_tf(tf_recording, tmp_path):
+    path, truth = tf_recording
+    # the mount as calibrated 3 deg off in roll: gravity from tf is used as given, not re-estimated
+    tilted = tmp_path / "tilted.bag"
+    mount = miscalibrate_mount(path, tilted, roll_deg=3.0)
+    summary = analyze_bag(tilted, tmp_path / "out", gravity_frame="base_footprint", floor_frame="/base_footprint",
+                          progress=False, report=False)
+    assert summary.tf == {"gravity_frame": "base_footprint", "floor_frame": "base_footprint",
+                          "gravity_frame_missing": 0, "floor_frame_missing": 0}
+    up_from_tf = mount[:3, :3].T @ [0.0, 0.0, 1.0]  # base_footprint's z in the velodyne frame
+    records = _lines(tmp_path / "out" / "frames.jsonl")
+    assert len(records) == 3
+    for rec, frame in zip(records, truth["frames"]):
+        assert rec["priors"] == {"gravity_from": "tf", "sensor_height_m": pytest.approx(0.8, abs=1e-6)}
+        assert rec["up"] == pytest.approx(up_from_tf, abs=2e-4)
+        assert np.degrees(np.arccos(np.clip(np.dot(rec["up"], frame["up"]), -1, 1))) == pytest.approx(3.0, abs=0.05)
+
+
+def test_a_true_mount_in_tf_measures_the_flight(tf_recording, tmp_path):
+    path, truth = tf_recording
+    analyze_bag(path, tmp_path / "out", gravity_frame="base_footprint", floor_frame="base_footprint",
+                progress=False, report=False)
+    for rec, frame in zip(_lines(tmp_path / "out" / "frames.jsonl"), truth["frames"]):
+        assert rec["up"] == pytest.approx(frame["up"], abs=2e-4)
+        (stair,) = rec["staircases"]
+        assert stair["steps"] == frame["steps_visible"] and stair["rise_m"] == pytest.approx(0.17, abs=0.01)
+
+
+def test_clouds_without_their_transform_fall_back_and_are_counted(tf_recording, tmp_path, caplog):
+    path, _ = tf_recording
+    seen_tf = []
+
+    def first_odom_only(topic, msg):  # /tf (odom -> base_footprint) at the first cloud's stamp alone
+        if topic == "/tf":
+            seen_tf.append(msg)
+            return msg if len(seen_tf) == 1 else None
+        return msg
+
+    cut = tmp_path / "tf_once.bag"
+    copy_bag(path, cut, first_odom_only)
+    with caplog.at_level("WARNING", logger="stair_detector.io.analyze"):
+        summary = analyze_bag(cut, tmp_path / "out", gravity_frame="odom", floor_frame="base_footprint",
+                              progress=False, report=False)
+    assert summary.tf["gravity_frame_missing"] == 2 and summary.tf["floor_frame_missing"] == 0
+    records = _lines(tmp_path / "out" / "frames.jsonl")
+    assert [r["priors"]["gravity_from"] for r in records] == ["tf", "estimated", "estimated"]
+    assert all("error" not in r and len(r["staircases"]) == 1 for r in records)
+    assert "2 of 3 clouds had no transform to gravity_frame 'odom'" in caplog.text
+
+
+def test_tf_frames_the_bag_lacks_are_refused_up_front(tf_recording, recording, tmp_path):
+    with pytest.raises(BagError, match=r"gravity_frame 'map' is not in the bag's tf \(its tf frames: "
+                                       r"base_footprint, odom, velodyne\)"):
+        analyze_bag(tf_recording[0], tmp_path / "a", gravity_frame="map", progress=False, report=False)
+    with pytest.raises(BagError, match="floor_frame 'base_footprint' is not in the bag's tf .it has no /tf"):
+        analyze_bag(recording[0], tmp_path / "b", floor_frame="base_footprint", progress=False, report=False)
+    with pytest.raises(BagError, match="up or gravity_frame, not both"):
+        analyze_bag(tf_recording[0], tmp_path / "c", up=(0, 0, 1), gravity_frame="odom", progress=False,
+                    report=False)

@@ -31,6 +31,8 @@ from stair_detector.ros import detector_node as dn  # noqa: E402
 from stair_detector.simulate import random_scene, simulate  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
+from bag_helpers import miscalibrate_mount  # noqa: E402
 from processes import Probe, Proc  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -189,9 +191,6 @@ def test_floor_frame_option():
     assert dn.read_options({"floor_frame": ""}).floor_frame is None
     with pytest.raises(ConfigError, match="~floor_frame"):
         dn.read_options({"floor_frame": "base footprint"})
-    assert dn.sensor_height_from_translation(0.84) == 0.84
-    for no_mount in (0.0, -0.3, 11.0, float("nan")):
-        assert dn.sensor_height_from_translation(no_mount) is None
 
 
 def test_config_errors_name_the_ros_parameter():
@@ -577,3 +576,47 @@ def test_replay_bag_gives_the_staircase(ros, tmp_path):
         assert abs(mine["run_m"] - ref.run_m) <= RUN_TOL_M / 2
         assert abs(mine["width_m"] - ref.width_m) <= WIDTH_TOL_M / 2
         assert_matches_truth(mine, truth)
+
+
+def test_replayed_tf_bag_gives_what_offline_analyze_gives(ros, tmp_path):
+    # The same recording (the sensor mounted pitched and rolled, with the robot's tf) replayed
+    # through the node with ~gravity_frame and ~floor_frame, and analysed offline with
+    # --gravity-frame and --floor-frame: the two take gravity and the sensor height from the same
+    # transforms, so they report the same up and the same staircases
+    from dataclasses import replace
+
+    from stair_detector.io.analyze import analyze_bag
+    from stair_detector.io.recording import sample_scene, write_simulated_bag
+
+    start_launch, start_probe = ros
+    recorded_bag = tmp_path / "tf.bag"
+    spec = replace(sample_scene(0), sensor_pitch_deg=6.0, sensor_roll_deg=-3.0)
+    recorded = write_simulated_bag(recorded_bag, seed=0, n_frames=3, spec=spec, rate_hz=1.0, tf=True)
+    # a mount calibrated 3 deg off: both take gravity from tf as it is, where an estimate would not
+    bag = tmp_path / "miscalibrated.bag"
+    miscalibrate_mount(recorded_bag, bag, roll_deg=3.0)
+    config = load_config(str(DEFAULT_CFG) if DEFAULT_CFG.is_file() else None)
+    analyze_bag(bag, tmp_path / "offline", config=config, gravity_frame="base_footprint",
+                floor_frame="base_footprint", progress=False, report=False)
+    offline = [json.loads(line) for line in (tmp_path / "offline" / "frames.jsonl").read_text().splitlines()]
+    assert all(rec["priors"]["gravity_from"] == "tf" for rec in offline)
+
+    probe = start_probe()
+    launch = start_launch(REPLAY, *config_args(tmp_path), f"bag:={bag}", "gravity_frame:=base_footprint",
+                          "floor_frame:=base_footprint", "topics:=/velodyne_points /tf /tf_static")
+    compared = 0
+    for frame, rec in zip(recorded["frames"], offline):
+        stamp = divmod(int(round(frame["stamp"] * 1e9)), 1_000_000_000)
+        got = wait_for(probe, launch, stamp, ["staircases"], ANSWER_TIMEOUT_S if not compared else 20.0)
+        if not got["ok"]:
+            continue
+        live = got["found"]["staircases"]["json"]
+        assert live["up"] == pytest.approx(rec["up"], abs=1e-4)
+        assert angle_deg(live["up"], frame["up"]) == pytest.approx(3.0, abs=0.05)  # the mount's up, not an estimate
+        assert len(live["staircases"]) == len(rec["staircases"]) == 1
+        mine, ref = live["staircases"][0], rec["staircases"][0]
+        assert mine["steps"] == ref["steps"] and mine["direction"] == ref["direction"]
+        for key in ("rise_m", "run_m", "width_m", "height_m"):
+            assert mine[key] == pytest.approx(ref[key], abs=1e-3), key
+        compared += 1
+    assert compared >= 2, f"compared {compared} of 3 frames\n{launch.output()[-3000:]}"

@@ -41,6 +41,13 @@ def add_parser(sub) -> None:
     add_config_argument(p)
     p.add_argument("--up", type=parse_vector, metavar="X,Y,Z",
                    help="up in the cloud frame (gravity = -up); default: estimated from each cloud")
+    p.add_argument("--gravity-frame", metavar="FRAME",
+                   help="tf frame of the bag whose -z is gravity (e.g. base_footprint), looked up for each cloud "
+                        "as the node's ~gravity_frame; not with --up")
+    p.add_argument("--floor-frame", metavar="FRAME",
+                   help="tf frame of the bag with its origin on the floor under the robot, z up (base_footprint): "
+                        "the cloud frame's height in it is floor.sensor_height_m for each cloud, as the node's "
+                        "~floor_frame")
     p.add_argument("--out", metavar="DIR", help="output directory (default: out/<bag name>/)")
     p.add_argument("--every", type=_positive_int, default=1, metavar="N", help="analyse every N-th frame")
     p.add_argument("--start", type=_seconds, metavar="S", help="skip the first S seconds of the bag")
@@ -75,6 +82,8 @@ def run(args) -> int:
 
     if args.start is not None and args.end is not None and args.end < args.start:
         raise StairDetectorError(f"--end {args.end} is before --start {args.start}")
+    if args.up is not None and args.gravity_frame:
+        raise StairDetectorError("give --up or --gravity-frame, not both: each says where gravity points")
     if args.write_bag and len(args.bags) > 1:
         raise StairDetectorError("--write-bag takes one BAG; analyse the bags one by one")
     config = config_from_args(args)
@@ -89,7 +98,8 @@ def run(args) -> int:
         try:
             summary = analyze_bag(bag, out_dir, topic=args.topic, config=config, up=args.up, every=args.every,
                                   start_s=args.start, end_s=args.end, jobs=args.jobs, progress=not args.quiet,
-                                  write_bag=args.write_bag)
+                                  write_bag=args.write_bag, gravity_frame=args.gravity_frame,
+                                  floor_frame=args.floor_frame)
         except StairDetectorError as exc:
             if len(args.bags) == 1:
                 raise

@@ -18,6 +18,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", metavar="PCD", help="cloud file (default: scene.pcd; with --bag only if given)")
     p.add_argument("--truth", metavar="JSON", help="ground truth file (default: the PCD's name with .json)")
     p.add_argument("--bag", metavar="BAG", help="write a simulated recording (rosbag) instead of / besides the PCD")
+    p.add_argument("--tf", action="store_true",
+                   help="with --bag: also record /tf and /tf_static (odom -> base_footprint -> velodyne) as a robot "
+                        "publishes them, for analyze --gravity-frame/--floor-frame (the tilting laser's bag always "
+                        "has its tf)")
     p.set_defaults(run=run)
 
 
@@ -40,7 +44,7 @@ def run(args) -> int:
             from stair_detector.io.recording import write_simulated_bag
         except ImportError as exc:
             raise StairDetectorError(f"--bag: bag recording is not available ({exc})") from None
-        info = write_simulated_bag(args.bag, sensor=args.sensor, seed=args.seed)
+        info = write_simulated_bag(args.bag, sensor=args.sensor, seed=args.seed, tf=args.tf)
         brief = {k: v for k, v in (info or {}).items() if isinstance(v, (str, int, float, bool))}
         print(f"bag {args.bag}: " + ", ".join(f"{k}={v}" for k, v in brief.items()))
         if not args.out:

@@ -26,14 +26,14 @@ import os
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator, Optional
 
 import numpy as np
 
 from stair_detector import detect as detect_module
-from stair_detector.config import Config
+from stair_detector.config import Config, sensor_height_from_translation
 from stair_detector.errors import StairDetectorError
 from stair_detector.geometry import unit_or_none
 from stair_detector.io.files import finite_or_none, write_json
@@ -93,6 +93,7 @@ class AnalysisSummary:
     truth: Optional[dict] = None  # the static staircase truth of a simulated recording
     up: Optional[list] = None
     method: str = "default"
+    tf: Optional[dict] = None  # the tf frames named and how many frames went without their transform
 
     @property
     def staircase(self) -> Optional[dict]:
@@ -108,7 +109,7 @@ class AnalysisSummary:
             "complete": not (self.damage or self.interrupted), "damage": self.damage,
             "interrupted": self.interrupted,
             "staircase": self.staircase, "staircases": self.staircases,
-            "truth": self.truth,
+            "truth": self.truth, "tf": self.tf,
             "throughput": {"elapsed_s": round(self.elapsed_s, 3), "frames_per_s": round(self.frames_per_s, 2),
                            "detect_ms_median": self.detect_ms_median},
             "files": self.files, "result_bag": self.result_bag,
@@ -116,6 +117,67 @@ class AnalysisSummary:
 
 
 # ------------------------------------------------------------------------------------ per frame
+
+@dataclass(frozen=True)
+class FramePriors:
+    """What the robot knew of each cloud besides its points, as the live node takes it from tf:
+    gravity, fixed (`up`) or from the tf frame `gravity_frame` (its -z) at the cloud's stamp, and
+    floor.sensor_height_m from the tf frame `floor_frame` (the cloud frame's origin's z in it).
+    A cloud whose transform the bag lacks is detected as without the frame (up estimated, the
+    height as configured), and its record says so."""
+    gravity: Optional[np.ndarray] = None
+    tf: object = None  # stair_detector.io.scan_source.TfTree of the bag, when a frame is named
+    gravity_frame: Optional[str] = None
+    floor_frame: Optional[str] = None
+
+    def for_cloud(self, frame_id: str, stamp_ns: int, config: Config) -> tuple:
+        """(gravity or None, config, {"gravity_from", "sensor_height_m"} or None) for one cloud."""
+        if self.tf is None:
+            return self.gravity, config, None
+        stamp_s = stamp_ns / 1e9
+        gravity, used = None, {"gravity_from": "estimated", "sensor_height_m": None}
+        if self.gravity_frame:
+            transform = self._transform(self.gravity_frame, frame_id, stamp_s)
+            if transform is not None:
+                # tf maps p_gravity = R p_cloud + t, and gravity is -z in the gravity frame: R^T (0, 0, -1)
+                gravity = -transform[2, :3]
+                used["gravity_from"] = "tf"
+        if self.floor_frame:
+            transform = self._transform(self.floor_frame, frame_id, stamp_s)
+            height = None if transform is None else sensor_height_from_translation(transform[2, 3])
+            if height is not None:
+                config = replace(config, floor=replace(config.floor, sensor_height_m=height))
+                used["sensor_height_m"] = round(height, 4)
+        return gravity, config, used
+
+    def _transform(self, target: str, source: str, stamp_s: float) -> Optional[np.ndarray]:
+        from stair_detector.io.scan_source import ScanSourceError
+        try:
+            transforms, valid = self.tf.lookup_many(target, source, [stamp_s])
+        except ScanSourceError:
+            return None  # no tf path from this cloud's frame: counted from the records
+        return transforms[0] if valid[0] else None
+
+
+def read_priors(bag: BagReader, gravity: Optional[np.ndarray] = None, gravity_frame: Optional[str] = None,
+                floor_frame: Optional[str] = None) -> FramePriors:
+    """The FramePriors of `analyze_bag`'s arguments (the bag's tf read when a frame is named);
+    BagError when a named frame is not in the bag's tf."""
+    if not (gravity_frame or floor_frame):
+        return FramePriors(gravity=gravity)
+    from stair_detector.io.scan_source import _Source, read_tf
+
+    tree = read_tf(_Source(bag))
+    known = tree.frames()
+    named = [(name, frame.lstrip("/")) for name, frame in (("gravity_frame", gravity_frame),
+                                                           ("floor_frame", floor_frame)) if frame]
+    for name, frame in named:
+        if frame not in known:
+            where = f"its tf frames: {', '.join(sorted(known))}" if known else "it has no /tf or /tf_static transforms"
+            raise BagError(f"{bag.name}: {name} '{frame}' is not in the bag's tf ({where})")
+    return FramePriors(gravity=gravity, tf=tree, gravity_frame=dict(named).get("gravity_frame"),
+                       floor_frame=dict(named).get("floor_frame"))
+
 
 _WORKER: dict = {}
 
@@ -126,12 +188,12 @@ _WORKER: dict = {}
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(config: Config, gravity, in_pool: bool) -> None:
+def _init_worker(config: Config, priors: FramePriors, in_pool: bool) -> None:
     import signal
     if in_pool:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
     _WORKER["config"] = config
-    _WORKER["gravity"] = gravity
+    _WORKER["priors"] = priors
 
 
 def _stamp_s(stamp_ns: int) -> float:
@@ -140,7 +202,8 @@ def _stamp_s(stamp_ns: int) -> float:
 
 def process_frame(task: FrameTask, source: str) -> FrameOutcome:
     """Decode and detect one frame; a bad cloud becomes a record with an "error"."""
-    config, gravity = _WORKER.get("config") or Config(), _WORKER.get("gravity")
+    config, priors = _WORKER.get("config") or Config(), _WORKER.get("priors") or FramePriors()
+    used = None
     frame_id, stamp_ns = task.frame_id or "", task.stamp_ns or task.time_ns
     try:
         if task.raw is not None:
@@ -153,7 +216,8 @@ def process_frame(task: FrameTask, source: str) -> FrameOutcome:
             xyz = decode(msg, fields=()).xyz
         else:
             xyz = task.xyz
-        result = detect_module.detect(xyz, config, gravity)
+        gravity, frame_config, used = priors.for_cloud(frame_id, stamp_ns, config)
+        result = detect_module.detect(xyz, frame_config, gravity)
     except Exception as exc:  # noqa: BLE001 - one frame must not end the analysis of a whole bag
         if isinstance(exc, StairDetectorError):
             error = str(exc)
@@ -162,10 +226,14 @@ def process_frame(task: FrameTask, source: str) -> FrameOutcome:
             error = f"internal error: {type(exc).__name__}: {exc}"
         record = {"source": source, "frame_id": frame_id or None, "stamp": _stamp_s(stamp_ns),
                   "frame_index": task.index, "bag_time": _stamp_s(task.time_ns), "error": error}
+        if used is not None:
+            record["priors"] = used
         return FrameOutcome(task.index, task.time_ns, record, None, frame_id, stamp_ns)
     record = finite_or_none(result.to_dict(source=source, frame_id=frame_id, stamp=_stamp_s(stamp_ns)))
     record["frame_index"] = task.index
     record["bag_time"] = _stamp_s(task.time_ns)
+    if used is not None:
+        record["priors"] = used
     return FrameOutcome(task.index, task.time_ns, record, result, frame_id, stamp_ns)
 
 
@@ -182,24 +250,24 @@ def _mp_context():
 
 
 def _run_parallel(tasks: Iterator[FrameTask], source: str, jobs: int, config: Config,
-                  gravity) -> Iterator[FrameOutcome]:
+                  priors: FramePriors) -> Iterator[FrameOutcome]:
     """Frames over `jobs` processes, results in task order, at most 2 * jobs frames in flight."""
     saved = {name: os.environ.get(name) for name in _THREAD_VARS}
     for name, value in saved.items():
         if value is None:  # a user's own setting wins
             os.environ[name] = "1"
     try:
-        yield from _pool_outcomes(tasks, source, jobs, config, gravity)
+        yield from _pool_outcomes(tasks, source, jobs, config, priors)
     finally:
         for name, value in saved.items():
             if value is None:
                 os.environ.pop(name, None)
 
 
-def _pool_outcomes(tasks, source: str, jobs: int, config: Config, gravity) -> Iterator[FrameOutcome]:
+def _pool_outcomes(tasks, source: str, jobs: int, config: Config, priors: FramePriors) -> Iterator[FrameOutcome]:
     from concurrent.futures import ProcessPoolExecutor
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(), initializer=_init_worker,
-                               initargs=(config, gravity, True))
+                               initargs=(config, priors, True))
     pending: deque = deque()
     clean = False
     damage = None
@@ -460,12 +528,15 @@ def _clear_outputs(out_dir: Path) -> None:
 
 def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Optional[Config] = None,
                 up=None, every: int = 1, start_s: Optional[float] = None, end_s: Optional[float] = None,
-                jobs: int = 1, progress: bool = True, write_bag=None, report: bool = True) -> AnalysisSummary:
+                jobs: int = 1, progress: bool = True, write_bag=None, report: bool = True,
+                gravity_frame: Optional[str] = None, floor_frame: Optional[str] = None) -> AnalysisSummary:
     """Analyse every `every`-th cloud of `topic` (default: the only PointCloud2 topic) of a ROS 1
     bag in the window [start_s, end_s] seconds from its start, and write the outputs into `out_dir`
     (default `out/<bag name>/`).
 
     up: the up vector in the cloud frame (gravity = -up is given to `detect`); None: estimated.
+    gravity_frame, floor_frame: tf frames of the bag's /tf and /tf_static, as the node's
+    ~gravity_frame and ~floor_frame: gravity and floor.sensor_height_m for each cloud (FramePriors).
     write_bag: also write a result bag (floor, stairs, JSON per frame) there.
     report: draw report.png (off: faster, e.g. in tests).
     Raises BagError for a bag that cannot be read at all; for a damaged bag, after writing the
@@ -485,8 +556,11 @@ def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Opt
         if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
             raise BagError(f"up must be a non-zero X,Y,Z vector, got {up!r}")
         gravity = -u / np.linalg.norm(u)
+        if gravity_frame:
+            raise BagError("give up or gravity_frame, not both: each says where gravity points")
     with BagReader(bag_path) as bag:
         info = pick_cloud_topic(bag, topic)
+        priors = read_priors(bag, gravity, gravity_frame, floor_frame)
         out_dir = Path(out_dir) if out_dir is not None else Path("out") / bag_path.stem
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -502,11 +576,13 @@ def analyze_bag(bag_path, out_dir=None, topic: Optional[str] = None, config: Opt
         else:
             total = None
             tasks = _scan_tasks(bag, info.name, every, start_s, end_s)
-        _run(summary, tasks, source, total, config, gravity, jobs, progress, write_bag, report)
+        if priors.tf is not None:
+            summary.tf = {"gravity_frame": priors.gravity_frame, "floor_frame": priors.floor_frame}
+        _run(summary, tasks, source, total, config, priors, jobs, progress, write_bag, report)
     return summary
 
 
-def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gravity, jobs: int,
+def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, priors: FramePriors, jobs: int,
          progress: bool, write_bag, report: bool) -> None:
     from tqdm import tqdm
 
@@ -518,10 +594,10 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gr
     interrupted = False
     result_bag = ResultBagWriter(write_bag) if write_bag else None
     if jobs == 1:
-        _init_worker(config, gravity, False)
+        _init_worker(config, priors, False)
         outcomes = _run_serial(tasks, source)
     else:
-        outcomes = _run_parallel(tasks, source, jobs, config, gravity)
+        outcomes = _run_parallel(tasks, source, jobs, config, priors)
     bar = tqdm(total=total, unit="frame", desc=Path(source).name, file=sys.stderr, disable=not progress,
                dynamic_ncols=True, leave=False)
     start = time.perf_counter()
@@ -564,6 +640,8 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gr
     summary.detect_ms_median = round(float(np.median(detect_ms)), 2) if detect_ms else None
     summary.interrupted = interrupted
     summary.files["frames.jsonl"] = str(jsonl_path)
+    if summary.tf is not None:
+        _count_missing_transforms(summary, records)
 
     tracks, assignment = track_staircases(records)
     summary.staircases = tracks
@@ -587,6 +665,21 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, gr
         raise BagError(f"{summary.damage}; the results of the {summary.frames} frames analysed before it "
                        f"are in {out_dir}",
                        summary=summary)
+
+
+def _count_missing_transforms(summary: AnalysisSummary, records: list) -> None:
+    """summary.tf gets how many clouds went without each named frame's transform, and a warning says so."""
+    for key, missing_when, fallback in (("gravity_frame", lambda p: p["gravity_from"] != "tf", "up estimated"),
+                                        ("floor_frame", lambda p: p["sensor_height_m"] is None,
+                                         "floor.sensor_height_m as configured")):
+        if not summary.tf[key]:
+            continue
+        missing = sum(1 for rec in records if "priors" in rec and missing_when(rec["priors"]))
+        summary.tf[f"{key}_missing"] = missing
+        if missing:
+            log.warning("%s: %d of %d clouds had no transform to %s '%s' at their stamp (or, for the "
+                        "floor frame, a height outside (0, 10] m): %s for them", Path(summary.bag).name, missing,
+                        len(records), key, summary.tf[key], fallback)
 
 
 def _pick_best(best: list, tracks: list) -> Optional[FrameOutcome]:

@@ -90,9 +90,28 @@ def ros1_type(msgtype: str) -> str:
 
 @lru_cache(maxsize=1)
 def typestore():
-    """The ROS 1 (Noetic definitions) type store; message types are identical in Debian's ROS 1."""
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS1_NOETIC)
+    """The ROS 1 (Noetic definitions) type store plus tf2_msgs/TFMessage, which rosbags' store
+    lacks; message types are identical in Debian's ROS 1."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    store = get_typestore(Stores.ROS1_NOETIC)
+    if "tf2_msgs/msg/TFMessage" not in store.types:
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    return store
+
+
+def transform_stamped(stamp, parent: str, child: str, matrix: np.ndarray, seq: int = 0):
+    """A rosbags geometry_msgs/TransformStamped parent <- child of a 4x4 transform, stamped with
+    the builtin_interfaces/Time `stamp`."""
+    from stair_detector.assembler import matrix_to_quat
+    T = typestore().types
+    m = np.asarray(matrix, dtype=float)
+    q = [float(v) for v in matrix_to_quat(m[:3, :3])]
+    transform = T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])),
+        rotation=T["geometry_msgs/msg/Quaternion"](*q))
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=T["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=parent), child_frame_id=child,
+        transform=transform)
 
 
 def deserialize(raw: bytes, msgtype: str, msgdef: str = ""):
@@ -551,17 +570,18 @@ class BagWriter:
         self._conns: dict[str, object] = {}
         self.count = 0
 
-    def write(self, topic: str, msgtype: str, time_ns: int, raw: bytes) -> None:
+    def write(self, topic: str, msgtype: str, time_ns: int, raw: bytes, latching: bool = False) -> None:
+        """`latching` marks the topic's connection latched (/tf_static), on its first message."""
         conn = self._conns.get(topic)
         if conn is None:
             conn = self._writer.add_connection(topic, ros2_type(msgtype), typestore=typestore(),
-                                               callerid="/stair_detector")
+                                               callerid="/stair_detector", latching=1 if latching else None)
             self._conns[topic] = conn
         self._writer.write(conn, int(time_ns), raw)
         self.count += 1
 
-    def write_msg(self, topic: str, msgtype: str, time_ns: int, msg) -> None:
-        self.write(topic, msgtype, time_ns, serialize(msg, msgtype))
+    def write_msg(self, topic: str, msgtype: str, time_ns: int, msg, latching: bool = False) -> None:
+        self.write(topic, msgtype, time_ns, serialize(msg, msgtype), latching)
 
     def close(self) -> None:
         if self._writer is None:

@@ -4,7 +4,10 @@
 `/velodyne_points` sensor_msgs/PointCloud2 in frame `velodyne` at 10 Hz, laid out like
 velodyne_pointcloud's PointXYZIR (x, y, z float32 at 0, 4, 8; intensity float32 at 16; ring
 uint16 at 20; point_step 32), and `<bag>.truth.json`: the scene, the static staircase truth and
-each frame's truth (in the sensor frame of that frame). Same arguments, same bytes.
+each frame's truth (in the sensor frame of that frame). With `tf=True` the bag also holds tf as a
+robot publishes it (REP 105, REP 120): `/tf_static` `base_footprint` -> `velodyne` (the mount:
+the sensor's height, pitch and roll) and `/tf` `odom` -> `base_footprint` at each cloud's stamp
+(the robot on the floor, z up). Same arguments, same bytes.
 For sensor "urg04lx" it delegates to `stair_detector.io.tilt_recording.write_tilt_bag`.
 """
 from __future__ import annotations
@@ -20,6 +23,9 @@ from stair_detector.io.files import write_json
 
 CLOUD_TOPIC = "/velodyne_points"
 FRAME_ID = "velodyne"
+BASE_FRAME = "base_footprint"
+ODOM_FRAME = "odom"
+TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 RATE_HZ = 10.0
 SPEED_MPS = 0.5
 START_S = 1_700_000_000.0  # ROS time of the first frame (a fixed date keeps the bag reproducible)
@@ -81,14 +87,42 @@ def _static_truth(truth: dict, spec) -> dict:
     return out
 
 
+def _footprint_pose(sensor_pose_W: np.ndarray) -> np.ndarray:
+    """base_footprint in the world: under the sensor on the floor (z = 0), turned by its heading alone."""
+    heading = math.atan2(sensor_pose_W[1, 0], sensor_pose_W[0, 0])
+    c, s = math.cos(heading), math.sin(heading)
+    base = np.eye(4)
+    base[:2, :2] = [[c, -s], [s, c]]
+    base[:2, 3] = sensor_pose_W[:2, 3]
+    return base
+
+
+def _write_tf(bag: BagWriter, sensor_pose_W: np.ndarray, stamp_ns: int, first: bool) -> None:
+    """odom -> base_footprint at the cloud's stamp, and on the first frame the mount base_footprint ->
+    velodyne on /tf_static (the simulated robot drives level: its mount stays the same)."""
+    from stair_detector.assembler import invert_transform
+    from stair_detector.io.bags import transform_stamped, typestore
+    T = typestore().types
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+    base_W = _footprint_pose(sensor_pose_W)
+    if first:
+        mount = invert_transform(base_W) @ sensor_pose_W
+        bag.write_msg("/tf_static", TF_MSGTYPE, stamp_ns,
+                      T[TF_MSGTYPE](transforms=[transform_stamped(stamp, BASE_FRAME, FRAME_ID, mount)]), latching=True)
+    bag.write_msg("/tf", TF_MSGTYPE, stamp_ns, T[TF_MSGTYPE](transforms=[transform_stamped(stamp, ODOM_FRAME, BASE_FRAME,
+                                                                                            base_W)]))
+
+
 def write_simulated_bag(path, sensor: str = "hdl32e", seed: int = 0, n_frames: Optional[int] = None,
-                        spec=None, speed_mps: float = SPEED_MPS, rate_hz: float = RATE_HZ) -> dict:
+                        spec=None, speed_mps: float = SPEED_MPS, rate_hz: float = RATE_HZ, tf: bool = False) -> dict:
     """Write a deterministic simulated recording to `path` and its truth to `<path>.truth.json`;
     return the truth (the JSON's content).
 
     hdl32e: `n_frames` (default 30) frames at `rate_hz` of a robot driving at `speed_mps` towards
     the flight of `spec` (default `sample_scene(seed)`); seed also seeds the sensor noise.
     urg04lx: `write_tilt_bag(path, seed)` (n_frames, when given, is the number of tilt sweeps).
+    tf: also write /tf and /tf_static (hdl32e only; the tilting laser's bag always has its tf).
     """
     if sensor == "urg04lx":
         from stair_detector.io.tilt_recording import write_tilt_bag
@@ -114,6 +148,8 @@ def write_simulated_bag(path, sensor: str = "hdl32e", seed: int = 0, n_frames: O
             stamp_ns = start_ns + i * period_ns
             msg = velodyne_cloud_msg(frame.points, frame.fields["intensity"], frame.fields["ring"], FRAME_ID,
                                      stamp_ns)
+            if tf:
+                _write_tf(bag, frame.sensor_pose_W, stamp_ns, first=i == 0)
             bag.write_msg(CLOUD_TOPIC, POINTCLOUD2, stamp_ns, msg)
             truth = frame.truth.to_dict()
             if static is None:
@@ -125,6 +161,7 @@ def write_simulated_bag(path, sensor: str = "hdl32e", seed: int = 0, n_frames: O
         "bag": path.name, "sensor": "hdl32e", "seed": int(seed), "topic": CLOUD_TOPIC, "frame_id": FRAME_ID,
         "rate_hz": float(rate_hz), "speed_mps": float(speed_mps), "n_frames": int(n_frames),
         "start_stamp": START_S, "layout": "velodyne_pointcloud XYZIR, point_step 32",
+        "tf": {"odom_frame": ODOM_FRAME, "base_frame": BASE_FRAME} if tf else None,
         "spec": spec.to_dict(), "staircase": static, "frames": frames_truth,
     }
     truth_file = truth_path(path)

@@ -43,12 +43,8 @@ class TiltRecordingError(StairDetectorError):
 
 def ros1_typestore():
     """rosbags' Noetic type store plus tf2_msgs/TFMessage (which that store lacks)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS1_NOETIC)
-    if "tf2_msgs/msg/TFMessage" not in store.types:
-        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
-    return store
+    from stair_detector.io.bags import typestore
+    return typestore()
 
 
 def tilt_sweeps(mesh, base_pose_W, rng, sweeps: int, scans_per_sweep: Optional[int] = None) -> list:
@@ -67,11 +63,6 @@ def tilt_sweeps(mesh, base_pose_W, rng, sweeps: int, scans_per_sweep: Optional[i
     return out
 
 
-def _quat(m: np.ndarray) -> tuple:
-    from stair_detector.assembler import matrix_to_quat
-    return tuple(float(v) for v in matrix_to_quat(m[:3, :3]))
-
-
 def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascending",
                    scans_per_sweep: Optional[int] = None, tf_rate_hz: float = 20.0,
                    tf_missing_scans: int = 0, odom: bool = False) -> dict:
@@ -84,6 +75,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
     """
     from rosbags.rosbag1 import Writer
 
+    from stair_detector.io.bags import transform_stamped
     from stair_detector.simulate import build_mesh, compute_truth, random_scene
     from stair_detector.simulate.scenes import pose
     from stair_detector.simulate.sensors import URG_LASER_HEIGHT_M, URG_SCAN_HZ
@@ -138,8 +130,6 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
     store = ros1_typestore()
     T = store.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    Vector3, Quaternion = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
-    Transform, TransformStamped = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"]
     TFMessage, LaserScan = T["tf2_msgs/msg/TFMessage"], T["sensor_msgs/msg/LaserScan"]
 
     def time_msg(t: float):
@@ -147,10 +137,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
         return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 
     def tf_msg(stamp: float, parent: str, child: str, m: np.ndarray, seq: int):
-        tr = Transform(translation=Vector3(x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])),
-                       rotation=Quaternion(*_quat(m)))
-        return TransformStamped(header=Header(seq=seq, stamp=time_msg(stamp), frame_id=parent), child_frame_id=child,
-                                transform=tr)
+        return transform_stamped(time_msg(stamp), parent, child, m, seq)
 
     events = []  # (time, order, topic, message)
     if odom:

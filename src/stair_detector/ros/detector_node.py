@@ -25,7 +25,6 @@ start (exit code 1, key in the message).
 from __future__ import annotations
 
 import collections
-import math
 import re
 import statistics
 import threading
@@ -43,16 +42,14 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
 from stair_detector.assembler import quat_to_matrix
-from stair_detector.config import Config, ConfigError
+from stair_detector.config import Config, ConfigError, sensor_height_from_translation
 from stair_detector.detect import DetectionError, detect
 from stair_detector.errors import StairDetectorError
 from stair_detector.io.config_file import load_config
 from stair_detector.io.pointcloud2 import CloudError, decode
 from stair_detector.ros import messages
 
-__all__ = ["NodeOptions", "split_params", "read_options", "param_name", "gravity_from_rotation",
-           "sensor_height_from_translation",
-           "error_kind", "DetectorNode", "main", "NODE_ONLY_PARAMS", "BUFF_SIZE"]
+__all__ = ["NodeOptions", "split_params", "read_options", "param_name", "gravity_from_rotation", "error_kind", "DetectorNode", "main", "NODE_ONLY_PARAMS", "BUFF_SIZE"]
 
 NODE_NAME = "stair_detector"
 NODE_ONLY_PARAMS = ("gravity_frame", "floor_frame", "gravity_timeout_s")
@@ -130,13 +127,6 @@ def gravity_from_rotation(quaternion_xyzw) -> np.ndarray:
     q = np.asarray(quaternion_xyzw, dtype=float)
     r = quat_to_matrix(q) if np.any(q) else np.eye(3)  # tf's all-zero quaternion: no rotation
     return r.T @ np.array([0.0, 0.0, -1.0])
-
-
-def sensor_height_from_translation(z_m: float) -> Optional[float]:
-    """floor.sensor_height_m from tf's translation cloud frame -> floor frame (the cloud frame's
-    origin in the floor frame): its z, or None when no sensor could be mounted there."""
-    z_m = float(z_m)
-    return z_m if math.isfinite(z_m) and 0.0 < z_m <= 10.0 else None
 
 
 def error_kind(exc: BaseException) -> str:
