@@ -433,7 +433,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
             level_fits.append((on_plane, lsq, lsq_d))  # its thickness is read for the largest level alone
             # where normals are good (dense clouds) a real level's points face along it; the stair
             # plane's face up or forward. Sparse rings give poor normals everywhere: size decides
-            agree = float(np.mean(np.abs(rows_times(take_rows(rest_n, inliers), normal)) > np.cos(np.radians(10))))
+            inlier_n = take_rows(rest_n, inliers)
+            agree = float(np.mean(np.abs(rows_times(inlier_n, normal)) > np.cos(np.radians(10))))
+            # ... unless they face along a voted axis of their own more than along it: the treads
+            # under a stair plane (URG 22006: 22 % of its inliers face it, 76 % the treads' voted up)
+            facing_other = max((float(np.mean(np.abs(rows_times(inlier_n, axis)) > np.cos(np.radians(10))))
+                                for axis in level_axes if abs(axis @ normal) < np.cos(np.radians(10))), default=0.0)
             if _share_under(sample, level, _depth_under_sensor(lsq, lsq_d)) >= MAX_SHARE_UNDER_LEVEL:
                 # ground has nothing under it; the stair plane through a descending flight's
                 # nosings has the treads' backs a few centimetres under it (HDL-32E 16101: 2.1
@@ -442,7 +447,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
                 # agreed with nothing
                 agree = 0.0
             scores.append(len(inliers) * (0.2 + agree))
-            agreements.append(agree)
+            agreements.append(agree if agree >= facing_other else 0.0)
             levels.append(level)
         elif abs(normal[2]) < np.sin(np.radians(30)) and len(inliers) >= 0.05 * total:
             walls.append((normal, offset))  # only big walls: posts and box sides point anywhere
@@ -626,12 +631,28 @@ def _level_axis_on_treads(points: np.ndarray, normals: np.ndarray, axis: np.ndar
         pieces = [pts[order[lo:hi]] for lo, hi in zip(bounds[:-1], bounds[1:]) if hi - lo >= MIN_PIECE_POINTS]
         if not pieces:
             break
-        _, _, vt = np.linalg.svd(np.concatenate([piece - piece.mean(axis=0) for piece in pieces]), full_matrices=False)
+        _, _, vt = np.linalg.svd(np.concatenate([_piece_core(piece) for piece in pieces]), full_matrices=False)
         axis = vt[-1] * np.sign(vt[-1] @ axis)
     return axis
 
 
 TREAD_FACING_DEG, PIECE_GAP_M, MIN_PIECE_POINTS = 15.0, 0.08, 30
+PIECE_CORE_PERCENTILES = (20, 80)  # the part of a piece, across its narrow side, that its plane is fitted on
+
+
+def _piece_core(piece: np.ndarray) -> np.ndarray:
+    """A piece's points about their centre, its edges across its narrow side left out.
+
+    A tread seen from above is a strip a few ring lines deep whose front edge holds the nosing's
+    returns and whose back edge the shadow of the next: both bend its plane about its length, by
+    5 to 23 deg on the strips of URG 22006 and 16016, whose cores lie within 1.3 deg of level.
+    """
+    centred = piece - piece.mean(axis=0)
+    _, vectors = np.linalg.eigh(centred.T @ centred)  # ascending: normal, narrow side, length
+    across = rows_times(centred, vectors[:, 1])
+    lo, hi = np.percentile(across, PIECE_CORE_PERCENTILES)
+    core = take_rows(centred, (across >= lo) & (across <= hi))
+    return core - core.mean(axis=0)
 
 
 def column_means(rows: np.ndarray) -> np.ndarray:
