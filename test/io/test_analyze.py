@@ -387,3 +387,12 @@ def test_tf_frames_the_bag_lacks_are_refused_up_front(tf_recording, recording, t
     with pytest.raises(BagError, match="up or gravity_frame, not both"):
         analyze_bag(tf_recording[0], tmp_path / "c", up=(0, 0, 1), gravity_frame="odom", progress=False,
                     report=False)
+
+
+def test_up_given_keeps_with_the_floor_frame(tf_recording, tmp_path):
+    path, truth = tf_recording
+    up = truth["frames"][0]["up"]
+    analyze_bag(path, tmp_path / "out", up=up, floor_frame="base_footprint", progress=False, report=False)
+    for rec in _lines(tmp_path / "out" / "frames.jsonl"):
+        assert rec["priors"] == {"gravity_from": "up", "sensor_height_m": pytest.approx(0.8, abs=1e-6)}
+        assert rec["up"] == pytest.approx(up, abs=1e-4)

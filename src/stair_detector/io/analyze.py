@@ -135,7 +135,8 @@ class FramePriors:
         if self.tf is None:
             return self.gravity, config, None
         stamp_s = stamp_ns / 1e9
-        gravity, used = None, {"gravity_from": "estimated", "sensor_height_m": None}
+        gravity = self.gravity  # `up` (with floor_frame alone), or from tf below
+        used = {"gravity_from": "estimated" if gravity is None else "up", "sensor_height_m": None}
         if self.gravity_frame:
             transform = self._transform(self.gravity_frame, frame_id, stamp_s)
             if transform is not None:
@@ -165,9 +166,9 @@ def read_priors(bag: BagReader, gravity: Optional[np.ndarray] = None, gravity_fr
     BagError when a named frame is not in the bag's tf."""
     if not (gravity_frame or floor_frame):
         return FramePriors(gravity=gravity)
-    from stair_detector.io.scan_source import _Source, read_tf
+    from stair_detector.io.scan_source import read_tf
 
-    tree = read_tf(_Source(bag))
+    tree = read_tf(bag)
     known = tree.frames()
     named = [(name, frame.lstrip("/")) for name, frame in (("gravity_frame", gravity_frame),
                                                            ("floor_frame", floor_frame)) if frame]
@@ -669,17 +670,17 @@ def _run(summary: AnalysisSummary, tasks, source: str, total, config: Config, pr
 
 def _count_missing_transforms(summary: AnalysisSummary, records: list) -> None:
     """summary.tf gets how many clouds went without each named frame's transform, and a warning says so."""
-    for key, missing_when, fallback in (("gravity_frame", lambda p: p["gravity_from"] != "tf", "up estimated"),
-                                        ("floor_frame", lambda p: p["sensor_height_m"] is None,
-                                         "floor.sensor_height_m as configured")):
+    for key, missing_when, why in (
+            ("gravity_frame", lambda p: p["gravity_from"] != "tf", "at their stamp: up estimated for them"),
+            ("floor_frame", lambda p: p["sensor_height_m"] is None,
+             "at their stamp, or a height outside (0, 10] m in it: floor.sensor_height_m as configured for them")):
         if not summary.tf[key]:
             continue
         missing = sum(1 for rec in records if "priors" in rec and missing_when(rec["priors"]))
         summary.tf[f"{key}_missing"] = missing
         if missing:
-            log.warning("%s: %d of %d clouds had no transform to %s '%s' at their stamp (or, for the "
-                        "floor frame, a height outside (0, 10] m): %s for them", Path(summary.bag).name, missing,
-                        len(records), key, summary.tf[key], fallback)
+            log.warning("%s: %d of %d clouds had no transform to %s '%s' %s", Path(summary.bag).name, missing,
+                        len(records), key, summary.tf[key], why)
 
 
 def _pick_best(best: list, tracks: list) -> Optional[FrameOutcome]:

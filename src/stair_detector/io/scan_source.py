@@ -188,8 +188,10 @@ class _Source:
             yield conn.topic, time_ns, self._deserialize(raw, conn.msgtype)
 
 
-def read_tf(source: "_Source") -> TfTree:
-    """Every /tf and /tf_static transform of a bag."""
+def read_tf(source) -> TfTree:
+    """Every /tf and /tf_static transform of a bag: a _Source, a BagReader or an open rosbags reader."""
+    if not isinstance(source, _Source):
+        source = _Source(source)
     tree = TfTree()
     types = source.topics()
     topics = [t for t in TF_TOPICS if types.get(t) in TF_TYPES]
