@@ -278,7 +278,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
     plane_seed = int(rng.integers(0, 2**31 - 1))
     candidates = dominant_axes(normals, rng)
-    plane_up, others, walls, stood_in_for = _largest_level_plane(
+    plane_up, others, walls, stood_in_for, plane_is_thin = _largest_level_plane(
         points, normals, cos_tilt, plane_seed, [c.axis for c in candidates if abs(c.axis[2]) >= cos_tilt],
         [c.axis for c in candidates if abs(c.axis[2]) < cos_tilt])
     # among well supported axes in the cone, the one nearest +z: walls are as strong as floors
@@ -310,6 +310,11 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         for alt in others + in_cone:
             if alt is best:
                 continue  # the plane's up (or the walls') is one of the others: scored already
+            if plane_is_thin and abs(alt @ plane_up) < np.cos(np.radians(MAX_SWING_FROM_THIN_LEVEL_DEG)):
+                # a level as thin as the noise is ground, and the sharpest up far from it a stair
+                # plane's normal, under which the nosings line up (HDL-32E 30021: a landing 3.9 deg
+                # off up lost to the up square to the walls 31 deg off; URG 12087: 1.4 to 34 deg)
+                continue
             score = level_sharpness(sample, alt)
             if score > bar:
                 best, best_score = alt, score
@@ -326,6 +331,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
 
 
 SHARPER = 1.5  # how much sharper than the largest level plane an alternative up must be
+MAX_SWING_FROM_THIN_LEVEL_DEG = 10.0  # no alternative further than this from a thin largest level's up
 
 
 _BAND_BIN_M, _BAND_WINDOW = 0.01, 7  # the height histogram's bins and its running mean's window
@@ -399,7 +405,8 @@ def _sharpest_square_to(points: np.ndarray, wall_normal: np.ndarray) -> np.ndarr
 def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: float, seed: int,
                          level_axes: list, upright_axes: list = (), tries: int = 8) -> tuple:
     """(up or None, every candidate up seen, the big walls' (normal, d), the level the up stands in
-    for or None) from the largest planes: the floor, checked against the walls.
+    for or None, whether the up is the largest level's own and that level as thin as a real one)
+    from the largest planes: the floor, checked against the walls.
 
     Votes of local normals are biased on sparse lidar rings, whose neighbourhoods are lines;
     planes fitted to a whole floor or wall are not. A flight's treads and risers also lie within a
@@ -457,6 +464,7 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
     order = sorted(range(len(levels)), key=lambda i: -scores[i])
     levels = [levels[i] for i in order]
     stood_in_for = None
+    thin = False  # whether levels[0] is the largest level itself, as thin as a real level
     if levels:
         largest = order[0]
         # a stair plane is a slab as thick as the steps' profile allows; a level is as thin as the noise
@@ -465,9 +473,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         # stair plane of a flight going down from the landing (URG 26036: 7 cm under the sensor,
         # its tread strips' normals bent toward it by neighbourhoods across their edges)
         near_sensor = _depth_under_sensor(*level_fits[largest][1:]) < NEAR_SENSOR_LEVEL_M
+        thin = not thick
         if thick or near_sensor:
+            level = levels[0]
             levels[0], stood_in_for = _stand_in_for(levels[0], thick, sample, points, normals, level_axes,
                                                     upright_axes, walls, cos_tilt)
+            thin = thin and levels[0] is level
     wall_up = None
     for i in range(len(walls)):
         for j in range(i + 1, len(walls)):
@@ -478,12 +489,12 @@ def _largest_level_plane(points: np.ndarray, normals: np.ndarray, cos_tilt: floa
         if wall_up is not None:
             break
     if wall_up is None or wall_up[2] < cos_tilt:
-        return (levels[0] if levels else None), levels, walls, stood_in_for
+        return (levels[0] if levels else None), levels, walls, stood_in_for, thin
     for level in levels:  # largest first
         if level @ wall_up > np.cos(np.radians(4)):
-            return level, levels, walls, (stood_in_for if level is levels[0] else None)
+            return level, levels, walls, (stood_in_for if level is levels[0] else None), thin and level is levels[0]
     # no level surface square to the walls: the walls are the better witness
-    return wall_up, levels + [wall_up], walls, None
+    return wall_up, levels + [wall_up], walls, None, False
 
 
 NEAR_SENSOR_LEVEL_M = 0.25  # no sensor is mounted this low over the level it stands on
