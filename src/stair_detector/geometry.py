@@ -292,6 +292,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     if off_walls.sum() >= 100:
         sample = take_rows(sample, off_walls)
     sample = wide_rows(sample)  # multiplied by every candidate up
+    planes = list(others)  # the ups of fitted planes (and the walls' cross product)
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
         # that finds the floor when no level plane was big enough to be found
@@ -310,10 +311,13 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         for alt in others + in_cone:
             if alt is best:
                 continue  # the plane's up (or the walls') is one of the others: scored already
-            if plane_is_thin and abs(alt @ plane_up) < np.cos(np.radians(MAX_SWING_FROM_THIN_LEVEL_DEG)):
-                # a level as thin as the noise is ground, and the sharpest up far from it a stair
-                # plane's normal, under which the nosings line up (HDL-32E 30021: a landing 3.9 deg
-                # off up lost to the up square to the walls 31 deg off; URG 12087: 1.4 to 34 deg)
+            if (plane_is_thin and not any(alt is plane for plane in planes)
+                    and abs(alt @ plane_up) < np.cos(np.radians(MAX_SWING_FROM_THIN_LEVEL_DEG))):
+                # a level as thin as the noise is ground, and a sharper up far from it that no plane
+                # of its own backs a stair plane's normal, under which the nosings line up (HDL-32E
+                # 30021: a landing 3.9 deg off up lost to the up square to the walls 31 deg off;
+                # URG 12087: 1.4 to 34 deg). Another level plane may still win (HDL-32E 31101: a
+                # stair plane 25 deg off, thin, taken for the largest level, and the floor, 0.0)
                 continue
             score = level_sharpness(sample, alt)
             if score > bar:

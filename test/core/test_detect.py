@@ -111,14 +111,17 @@ def test_long_flight_down_from_the_landing_takes_up_from_its_treads(seed):
 
 # the benchmark's scenes HDL-32E 30021 (from a landing) and URG 12087 (pitched on the flight): the
 # largest level, thin as ground is, lay 3.9 and 1.4 deg off up, and lost to the up square to the
-# walls, 31 and 34 deg off, under which the nosings line up: sharper, but no ground
+# walls, 31 and 34 deg off, under which the nosings line up: sharper, but no ground. Another level
+# plane may still take over: HDL-32E 31101's largest level is a stair plane 25 deg off, as thin as a
+# level on its ring arcs, and the floor's plane (0.0 deg off) wins
 def test_thin_level_is_not_swung_to_a_stair_planes_normal():
     frame = simulate(random_scene("descending", 30021, "hdl32e"), "hdl32e", 30021)
     assert _up_error_deg(detect(frame.points, Config(seed=30021)), frame.truth) < 1.0
-    frame = simulate(random_scene("pitched", 12087, "urg04lx"), "urg04lx", 12087)
-    result = detect(frame.points, Config(seed=12087))
-    assert _up_error_deg(result, frame.truth) < 2.0
-    _check(_best(result), frame.truth)
+    for kind, seed, sensor in (("pitched", 12087, "urg04lx"), ("descending", 31101, "hdl32e")):
+        frame = simulate(random_scene(kind, seed, sensor), sensor, seed)
+        result = detect(frame.points, Config(seed=seed))
+        assert _up_error_deg(result, frame.truth) < 2.0
+        _check(_best(result), frame.truth)
 
 
 # the benchmark's scenes 81 (HDL, 10 steps) and 76 (URG, 9 steps): the far treads, under the
