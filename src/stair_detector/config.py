@@ -28,6 +28,11 @@ def sensor_height_from_translation(z_m: float) -> float | None:
     return z_m if math.isfinite(z_m) and 0.0 < z_m <= MAX_SENSOR_HEIGHT_M else None
 
 
+def with_sensor_height(config: "Config", height_m: float) -> "Config":
+    """`config` with floor.sensor_height_m set to a height from tf (sensor_height_from_translation's)."""
+    return dataclasses.replace(config, floor=dataclasses.replace(config.floor, sensor_height_m=float(height_m)))
+
+
 def _num(default, lo=None, hi=None, doc=""):
     return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
 

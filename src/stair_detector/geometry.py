@@ -206,6 +206,15 @@ def unit_or_none(v) -> Optional[np.ndarray]:
     return None if n < 1e-9 else v / n
 
 
+def gravity_from_rotation_matrix(r: np.ndarray) -> np.ndarray:
+    """Gravity in the source frame, from the rotation r of tf's transform source -> gravity frame.
+
+    tf maps p_gravity = r p_source + t; gravity is (0, 0, -1) in the gravity frame, so
+    r^T (0, 0, -1) in the source frame.
+    """
+    return np.asarray(r, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+
+
 def rotation_to_up(up: np.ndarray) -> np.ndarray:
     """Rotation R with R @ up = +z that keeps the sensor's x axis pointing forward (yaw kept)."""
     z = unit(up)
@@ -292,7 +301,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     if off_walls.sum() >= 100:
         sample = take_rows(sample, off_walls)
     sample = wide_rows(sample)  # multiplied by every candidate up
-    planes = list(others)  # the ups of fitted planes (and the walls' cross product)
+    planes = others  # the ups of fitted planes (and the walls' cross product), before the sharpest one
     if walls:
         # up stands square to the walls: the sharpest up on that circle is a candidate, the one
         # that finds the floor when no level plane was big enough to be found

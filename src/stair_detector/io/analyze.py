@@ -26,16 +26,16 @@ import os
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional
 
 import numpy as np
 
 from stair_detector import detect as detect_module
-from stair_detector.config import Config, sensor_height_from_translation
+from stair_detector.config import MAX_SENSOR_HEIGHT_M, Config, sensor_height_from_translation, with_sensor_height
 from stair_detector.errors import StairDetectorError
-from stair_detector.geometry import unit_or_none
+from stair_detector.geometry import gravity_from_rotation_matrix, unit_or_none
 from stair_detector.io.files import finite_or_none, write_json
 from stair_detector.io.recording import truth_path
 from stair_detector.io.bags import LASERSCAN, POINTCLOUD2, BagError, BagReader, ResultBagWriter, pick_cloud_topic
@@ -140,14 +140,13 @@ class FramePriors:
         if self.gravity_frame:
             transform = self._transform(self.gravity_frame, frame_id, stamp_s)
             if transform is not None:
-                # tf maps p_gravity = R p_cloud + t, and gravity is -z in the gravity frame: R^T (0, 0, -1)
-                gravity = -transform[2, :3]
+                gravity = gravity_from_rotation_matrix(transform)
                 used["gravity_from"] = "tf"
         if self.floor_frame:
             transform = self._transform(self.floor_frame, frame_id, stamp_s)
             height = None if transform is None else sensor_height_from_translation(transform[2, 3])
             if height is not None:
-                config = replace(config, floor=replace(config.floor, sensor_height_m=height))
+                config = with_sensor_height(config, height)
                 used["sensor_height_m"] = round(height, 4)
         return gravity, config, used
 
@@ -673,7 +672,8 @@ def _count_missing_transforms(summary: AnalysisSummary, records: list) -> None:
     for key, missing_when, why in (
             ("gravity_frame", lambda p: p["gravity_from"] != "tf", "at their stamp: up estimated for them"),
             ("floor_frame", lambda p: p["sensor_height_m"] is None,
-             "at their stamp, or a height outside (0, 10] m in it: floor.sensor_height_m as configured for them")):
+             f"at their stamp, or a height outside (0, {MAX_SENSOR_HEIGHT_M:g}] m in it: floor.sensor_height_m as "
+             "configured for them")):
         if not summary.tf[key]:
             continue
         missing = sum(1 for rec in records if "priors" in rec and missing_when(rec["priors"]))

@@ -30,7 +30,7 @@ import statistics
 import threading
 import time
 import traceback
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
@@ -42,14 +42,17 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
 from stair_detector.assembler import quat_to_matrix
-from stair_detector.config import Config, ConfigError, sensor_height_from_translation
+from stair_detector.config import (MAX_SENSOR_HEIGHT_M, Config, ConfigError, sensor_height_from_translation,
+                                   with_sensor_height)
 from stair_detector.detect import DetectionError, detect
 from stair_detector.errors import StairDetectorError
+from stair_detector.geometry import gravity_from_rotation_matrix
 from stair_detector.io.config_file import load_config
 from stair_detector.io.pointcloud2 import CloudError, decode
 from stair_detector.ros import messages
 
-__all__ = ["NodeOptions", "split_params", "read_options", "param_name", "gravity_from_rotation", "error_kind", "DetectorNode", "main", "NODE_ONLY_PARAMS", "BUFF_SIZE"]
+__all__ = ["NodeOptions", "split_params", "read_options", "param_name", "gravity_from_rotation",
+           "error_kind", "DetectorNode", "main", "NODE_ONLY_PARAMS", "BUFF_SIZE"]
 
 NODE_NAME = "stair_detector"
 NODE_ONLY_PARAMS = ("gravity_frame", "floor_frame", "gravity_timeout_s")
@@ -119,14 +122,11 @@ def describe_config_error(exc: Exception) -> str:
 
 
 def gravity_from_rotation(quaternion_xyzw) -> np.ndarray:
-    """Gravity in the cloud frame, from the rotation of tf's transform cloud frame -> gravity frame.
-
-    tf maps p_gravity = R p_cloud + t; gravity is (0, 0, -1) in the gravity frame, so R^T (0, 0, -1)
-    in the cloud frame.
-    """
+    """Gravity in the cloud frame, from the rotation (a quaternion) of tf's transform cloud frame ->
+    gravity frame (geometry.gravity_from_rotation_matrix)."""
     q = np.asarray(quaternion_xyzw, dtype=float)
     r = quat_to_matrix(q) if np.any(q) else np.eye(3)  # tf's all-zero quaternion: no rotation
-    return r.T @ np.array([0.0, 0.0, -1.0])
+    return gravity_from_rotation_matrix(r)
 
 
 def error_kind(exc: BaseException) -> str:
@@ -331,10 +331,10 @@ class DetectorNode:
         height = sensor_height_from_translation(tf.transform.translation.z)
         if height is None:
             rospy.logwarn_throttle(TF_WARN_PERIOD_S, f"the cloud frame lies {tf.transform.translation.z:.3f} m above "
-                                                     f"~floor_frame '{self.options.floor_frame}', outside (0, 10] m; "
+                                                     f"~floor_frame '{self.options.floor_frame}', outside (0, {MAX_SENSOR_HEIGHT_M:g}] m; "
                                                      f"floor.sensor_height_m as configured")
             return self.config
-        return replace(self.config, floor=replace(self.config.floor, sensor_height_m=height))
+        return with_sensor_height(self.config, height)
 
     def _transform_to(self, target: Optional[str], param: str, header: Header, fallback: str):
         """tf's transform of the cloud frame into `target` at the cloud's stamp (else the newest),
