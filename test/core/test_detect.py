@@ -569,14 +569,15 @@ def test_returns_climbing_steeper_than_the_lattice_are_no_flight(kind, seed, fli
 # up to a metre above the sensor, serves as the floor
 @pytest.mark.parametrize("seed", [2117, 6117])
 def test_pitched_tilting_laser_with_no_level_below_it(seed):
-    stair, truth = _seeded_flight("pitched", seed, "urg04lx")
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    truth = frame.truth
+    result = detect(frame.points, Config(seed=seed))
+    stair = _best(result)
     assert stair.direction == "up" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
     if seed == 6117:
         # its rise is measured at the true gravity: from the cloud, its treads' up came out 2.2 deg
         # off and gave 0.157 m for 0.162 by chance; fitted on the tread strips' cores it is 1.0 deg
         # off and gives 0.178 (the benchmark counts that error), 0.171 at the true gravity
-        frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
-        result = detect(frame.points, Config(seed=seed))
         assert _up_error_deg(result, truth) < 1.5
         stair = _best(detect(frame.points, Config(seed=seed), gravity=-np.asarray(truth.up)))
         assert abs(stair.rise_m - truth.rise_m) <= TOL["rise_m"], stair.rise_m
