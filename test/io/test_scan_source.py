@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from stair_detector.assembler import make_transform, matrix_to_quat
+from stair_detector.io.bags import typestore
 from stair_detector.io.scan_source import AssembledCloud, ScanSourceError, TfTree, iter_assembled_clouds
-from stair_detector.io.tilt_recording import load_truth_points, ros1_typestore, write_tilt_bag
+from stair_detector.io.tilt_recording import load_truth_points, write_tilt_bag
 
 SCANS_PER_SWEEP = 60
 # Assembled and direct clouds differ only by interpolating tf samples (a chord of the laser's arc
@@ -138,7 +139,7 @@ def write_bag(path, scans, tf_samples, static_parent="base_link"):
     bag (receipt) time increases message by message whatever the stamps say."""
     from rosbags.rosbag1 import Writer
 
-    store = ros1_typestore()
+    store = typestore()
     T = store.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
 

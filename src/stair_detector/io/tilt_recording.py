@@ -41,12 +41,6 @@ class TiltRecordingError(StairDetectorError):
     """A tilting-laser recording cannot be written (bad arguments, unwritable path)."""
 
 
-def ros1_typestore():
-    """rosbags' Noetic type store plus tf2_msgs/TFMessage (which that store lacks)."""
-    from stair_detector.io.bags import typestore
-    return typestore()
-
-
 def tilt_sweeps(mesh, base_pose_W, rng, sweeps: int, scans_per_sweep: Optional[int] = None) -> list:
     """`sweeps` simulated nods, alternately up and down: [(TiltSweep, order of its scans)]."""
     from stair_detector.simulate import scan_tilting_urg
@@ -75,7 +69,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
     """
     from rosbags.rosbag1 import Writer
 
-    from stair_detector.io.bags import transform_stamped
+    from stair_detector.io.bags import transform_stamped, typestore
     from stair_detector.simulate import build_mesh, compute_truth, random_scene
     from stair_detector.simulate.scenes import pose
     from stair_detector.simulate.sensors import URG_LASER_HEIGHT_M, URG_SCAN_HZ
@@ -127,7 +121,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
     tf_tilts = np.interp(tf_stamps, stamps, tilts)
     offset = pose((0.0, 0.0, URG_LASER_HEIGHT_M))
 
-    store = ros1_typestore()
+    store = typestore()
     T = store.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     TFMessage, LaserScan = T["tf2_msgs/msg/TFMessage"], T["sensor_msgs/msg/LaserScan"]
