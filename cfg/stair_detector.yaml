@@ -12,7 +12,7 @@ floor:
   ransac_iterations: 200  # RANSAC iterations for the floor plane (its points are pre-selected by height; the thesis ran 1000 on the whole cloud)
   ransac_distance_m: 0.02  # RANSAC inlier distance for the floor plane
   horizontal_tolerance_deg: 12.0  # a surface is horizontal within this angle of up
-  max_sensor_tilt_deg: 45.0  # when up is estimated, prefer the candidate within this angle of the frame's +z
+  max_sensor_tilt_deg: 45.0  # when up is estimated, prefer the candidate within this angle of the frame's +z; 90 or more: any orientation (camera frames), up's sign putting the surfaces below the sensor
   min_points: 30  # a floor needs at least this many points
   sensor_height_m: 0.0  # height of the cloud frame's origin above the floor the robot stands on, along up, when known (a fixed mount: the tf from base_footprint); the floor is then taken there even when none of it is in view. 0: unknown, the floor is the level seen nearest the sensor. Not used while the robot is tilted by slope_min_deg or more
 stairs:

@@ -56,7 +56,9 @@ class FloorConfig:
     ransac_distance_m: float = _num(0.02, 0.001, 0.5, "RANSAC inlier distance for the floor plane")
     horizontal_tolerance_deg: float = _num(12.0, 1.0, 45.0, "a surface is horizontal within this angle of up")
     max_sensor_tilt_deg: float = _num(45.0, 0.0, 180.0,
-                                      "when up is estimated, prefer the candidate within this angle of the frame's +z")
+                                      "when up is estimated, prefer the candidate within this angle of the frame's +z; "
+                                      "90 or more: any orientation (camera frames), up's sign putting the surfaces "
+                                      "below the sensor")
     min_points: int = _num(30, 3, 10**7, "a floor needs at least this many points")
     sensor_height_m: float = _num(0.0, 0.0, MAX_SENSOR_HEIGHT_M,
                                   "height of the cloud frame's origin above the floor the robot stands on, along up, "

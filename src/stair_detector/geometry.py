@@ -282,8 +282,27 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
     points off the walls into clearly sharper height bands; without a plane or a wall, the best
     supported normal axis in that cone. Camera frames have up anywhere: then the strongest axis is taken
     (floors and treads dominate a view of stairs), with the sign that puts its surfaces below the
-    sensor (a sensor looks down onto the floor it stands on).
+    sensor (a sensor looks down onto the floor it stands on). A cone of 90 deg or more (any
+    orientation) has no hemisphere of +z to take the sign from: that rule gives it there too.
     """
+    up = _up_in_cone(points, normals, rng, max_sensor_tilt_deg)
+    if max_sensor_tilt_deg < 90.0:
+        return up  # within the cone, whose axis is +z, up has a positive z: the sign is the cone's
+    # (the candidates were turned toward +z, which says nothing here: a camera looking down at the
+    # Xtion's stairs has up (0.03, -0.60, -0.80) and got it upside down)
+    return _with_surfaces_below(up, points, normals)
+
+
+def _with_surfaces_below(axis: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """The axis or its opposite: the one that puts the surfaces facing along it below the sensor."""
+    members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
+    heights = rows_times(take_rows(points, members), axis)
+    return axis if np.median(heights) < 0 else -axis
+
+
+def _up_in_cone(points: np.ndarray, normals: np.ndarray, rng: np.random.Generator,
+                max_sensor_tilt_deg: float) -> np.ndarray:
+    """estimate_up's choice, each candidate turned toward +z."""
     cos_tilt = np.cos(np.radians(max_sensor_tilt_deg))
     plane_seed = int(rng.integers(0, 2**31 - 1))
     candidates = dominant_axes(normals, rng)
@@ -337,10 +356,7 @@ def estimate_up(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
         return np.array([0.0, 0.0, 1.0])
     if in_cone:
         return max(in_cone, key=lambda axis: axis[2])
-    axis = candidates[0].axis
-    members = np.abs(rows_times(normals, axis)) > np.cos(np.radians(8.0))
-    heights = rows_times(take_rows(points, members), axis)
-    return axis if np.median(heights) < 0 else -axis
+    return _with_surfaces_below(candidates[0].axis, points, normals)
 
 
 SHARPER = 1.5  # how much sharper than the largest level plane an alternative up must be

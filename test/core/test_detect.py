@@ -320,6 +320,34 @@ def test_known_gravity_gives_the_same_flight():
     _check(stair, frame.truth)
 
 
+def _camera_view(points: np.ndarray, truth, half_fov_deg: float = 35.0, max_range_m: float = 4.0) -> np.ndarray:
+    """The points a depth camera at the sensor, aimed at the middle of the first nosing, sees."""
+    aim = 0.5 * (np.asarray(truth.first_nosing_left) + np.asarray(truth.first_nosing_right))
+    aim /= np.linalg.norm(aim)
+    dist = np.linalg.norm(points, axis=1)
+    return points[(points @ aim > np.cos(np.radians(half_fov_deg)) * dist) & (dist < max_range_m)]
+
+
+# camera frames (z along the optical axis) have up anywhere: the Xtion's of ../shared/realdata points
+# along (0.03, -0.60, -0.80), a Kinect's held sideways along -x
+@pytest.mark.parametrize("kind, seed, sensor, camera_up", [("ascending", 4, "hdl32e", (0.03, -0.6, -0.8)),
+                                                           ("ascending", 0, "urg04lx", (-1.0, 0.0, 0.0)),
+                                                           ("descending", 6, "urg04lx", (0.0, -1.0, 0.0))])
+def test_any_orientation_finds_a_camera_frames_up(kind, seed, sensor, camera_up):
+    frame = simulate(random_scene(kind, seed, sensor), sensor)
+    camera_up = np.asarray(camera_up) / np.linalg.norm(camera_up)
+    # the sensor frame turned so that its up lies along camera_up
+    turn = rotation_to_up(camera_up).T @ rotation_to_up(np.asarray(frame.truth.up))
+    cfg = config_from_dict({"floor": {"max_sensor_tilt_deg": 180.0}})
+    result = detect(_camera_view(frame.points, frame.truth) @ turn.T, cfg)
+    assert np.degrees(np.arccos(np.clip(np.dot(result.up, camera_up), -1, 1))) < 2.0
+    stair = _best(result)
+    assert stair.direction == frame.truth.direction
+    assert abs(stair.steps - frame.truth.steps_visible) <= 1
+    _assert_within_tol(stair, frame.truth, ("rise_m", "run_m", "slope_deg"))  # the view cuts the width
+    assert np.dot(stair.climb_direction, turn @ np.asarray(frame.truth.climb_direction)) > np.cos(np.radians(5))
+
+
 def _with_sensor_height(seed: int, height_m: float) -> Config:
     return config_from_dict({"seed": seed, "floor": {"sensor_height_m": float(height_m)}})
 
