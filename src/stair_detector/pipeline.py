@@ -1299,13 +1299,20 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     # a step seen only in part (occluded, or one ring arc across it) is narrower than the flight:
     # the outer quartile of the steps' ends, not their median
     lat_lo, lat_hi = (float(geo.sorted_percentiles(ends, q)[0]) for ends, q in zip(np.sort(ext, axis=0).T, (25, 75)))
-    if lat_hi - lat_lo < cfg.min_width_m:
-        return _reject("narrower than min_width_m")
+    judged_width = lat_hi - lat_lo  # what min_width_m is held against
     if direction == "down":
         # seen from above, a lidar's ring arc on a tread need not reach its ends
         s_span = sorted((nosings[0][0], nosings[-1][0]))
         z_span = (floor_h + min(h for h, _ in levels), floor_h + max(h for h, _ in levels) + 0.5)
+        seen_lo, seen_hi = lat_lo, lat_hi
         lat_lo, lat_hi = _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span)
+        if lat_lo < seen_lo and lat_hi > seen_hi:
+            # walls on both sides give the width of treads seen as arcs a tenth of it long (HDL-32E
+            # 15111: 0.1 m of 1.16). A wall on one side alone does not: lattices whose treads' own
+            # extent was too narrow came out 0.76 and 1.10 m too wide from one (10061, 16041)
+            judged_width = lat_hi - lat_lo
+    if judged_width < cfg.min_width_m:
+        return _reject("narrower than min_width_m")
     width = lat_hi - lat_lo
 
     members = np.zeros(len(idx), bool)

@@ -172,6 +172,14 @@ def test_descending_lidar_flight_as_wide_as_its_walls(seed):
     assert abs(stair.width_m - frame.truth.width_m) < 0.03, (stair.width_m, frame.truth.width_m)
 
 
+# HDL-32E 15111: each tread a ring arc 0.1 m long of its 1.16 m, between side walls, which give the
+# width that min_width_m is held against (the arcs alone were too narrow, and no flight was found)
+def test_descending_flight_of_short_arcs_between_walls_is_found():
+    stair, truth = _seeded_flight("descending", 15111, "hdl32e")
+    assert stair.direction == "down" and stair.steps == truth.steps_visible
+    _assert_within_tol(stair, truth)
+
+
 # HDL-32E 2071, 7061, 10011 and 13021 (seed sets 2000 to 13000): the landing's edge lies within a
 # metre of the lidar, inside the blind zone under its lowest ring, and the robot's own level is out
 # of view. The level found is the floor below, and the flight rises from it toward the sensor; each
