@@ -844,7 +844,11 @@ def _steps_are_flat(s, h, tj, rj, steps, sensor_height_m: float, pitched: bool, 
     beam_slope = float(np.clip(beam_slope, -MAX_BEAM_SMEAR_SLOPE, MAX_BEAM_SMEAR_SLOPE))
     tread_slope, allowance = _pooled_slope(s, h, tj, steps), np.tan(np.radians(max_tread_deg))
     if min(beam_slope, 0.0) - allowance <= tread_slope <= max(beam_slope, 0.0) + allowance:
-        return riser_slope <= np.tan(np.radians(max_riser_deg))
+        # risers holding a fraction of the level treads' returns are their nosings' corners, a few
+        # returns each, which lean any way (HDL-32E 23110: 150 returns on the risers leaning 22 deg
+        # against 395 on treads level within 5): the treads decide
+        return (riser_slope <= np.tan(np.radians(max_riser_deg))
+                or on_risers.sum() < FEW_RISERS_SHARE * on_treads.sum())
     grazed = pitched and on_treads.any() and geo.sorted_median(np.sort(h[on_treads])) > sensor_height_m
     return (grazed and on_risers.sum() >= RISERS_OVER_GRAZED_TREADS * on_treads.sum()
             and riser_slope <= np.tan(np.radians(UPRIGHT_DEG)))
@@ -855,6 +859,7 @@ def _steps_are_flat(s, h, tj, rj, steps, sensor_height_m: float, pitched: bool, 
 MAX_BEAM_SMEAR_SLOPE = float(np.tan(np.radians(15.0)))
 RISERS_OVER_GRAZED_TREADS = 4.0  # risers holding this many times the treads' returns decide alone
 UPRIGHT_DEG = 5.0  # ... when they stand this close to upright
+FEW_RISERS_SHARE = 0.5  # risers holding less than this share of level treads' returns say nothing of the tilt
 
 
 def _walled_treads(s, lat, h, tj, interior, levels, r) -> float:

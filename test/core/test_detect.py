@@ -180,6 +180,13 @@ def test_descending_flight_of_short_arcs_between_walls_is_found():
     _assert_within_tol(stair, truth)
 
 
+# HDL-32E 23110: 395 returns on treads level within 5 deg, 150 on the risers at the nosings' corners,
+# leaning 22 deg, took the flight for a ramp
+def test_level_treads_decide_over_a_few_leaning_riser_returns():
+    stair, truth = _seeded_flight("ascending", 23110, "hdl32e")
+    _check(stair, truth, steps_slack=0)
+
+
 # HDL-32E 2071, 7061, 10011 and 13021 (seed sets 2000 to 13000): the landing's edge lies within a
 # metre of the lidar, inside the blind zone under its lowest ring, and the robot's own level is out
 # of view. The level found is the floor below, and the flight rises from it toward the sensor; each
