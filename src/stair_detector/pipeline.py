@@ -961,6 +961,7 @@ PITCHED_DEG = 8.0
 FACING_DEG = 20.0  # a pitched robot faces up its flight within this
 
 
+FIRST_NOSING_ON_LATTICE_MIN_RUNS = 4  # runs a flight needs past a pitched robot's first step for the lattice to place its nosing
 NOSING_SHIFT_FACTOR = 1.5  # a nosing measured off by up to this many max_run_deviation_m...
 
 
@@ -1232,6 +1233,14 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     rises = [abs(levels[i + 1][0] - levels[i][0]) for i in range(len(steps))]
     runs = [abs(nosings[i + 1][0] - nosings[i][0]) for i in range(len(steps) - 1)]
 
+    if (pitched and len(runs) >= FIRST_NOSING_ON_LATTICE_MIN_RUNS and nosings[0][2]
+            and abs(runs[0] - t) > cfg.max_run_deviation_m and abs(runs[1] - t) <= cfg.max_run_deviation_m):
+        # a robot pitched on the flight sees the step under it in part, and its nosing's returns
+        # can lie a whole 0.2 m off (HDL-32E 22072: a run of 0.115 m, then nine of 0.30 to 0.33,
+        # and the flight of 11 steps ended at its first): behind a long regular flight, the
+        # lattice places that nosing, as it does a hidden riser's
+        nosings[0] = (a + steps[0] * t, nosings[0][1], False)
+        runs[0] = abs(nosings[1][0] - nosings[0][0])
     # a flight ends where its steps stop being regular (a landing, a wall, the field of view)
     n_ok = len(steps)
     for i, rise in enumerate(rises):

@@ -278,6 +278,14 @@ def test_pitched_robot_counts_the_step_whose_riser_is_hidden(seed):
     assert abs(stair.height_m - frame.truth.visible_height_m) < 0.1
 
 
+# HDL-32E 22072: the robot stands pitched on an 11-step flight; the nosing of the step under it was
+# measured 0.2 m off its lattice, and the flight ended at its first step
+def test_pitched_robots_first_nosing_off_its_lattice_does_not_end_the_flight():
+    stair, truth = _seeded_flight("pitched", 22072, "hdl32e")
+    assert stair.direction == "up" and stair.steps == truth.steps_visible == 11
+    _assert_within_tol(stair, truth)
+
+
 @pytest.mark.parametrize("seed", [2, 4, 6])
 def test_robot_pitched_on_the_flight(seed):
     frame = simulate(random_scene("pitched", seed, "hdl32e"), "hdl32e")
