@@ -961,7 +961,8 @@ PITCHED_DEG = 8.0
 FACING_DEG = 20.0  # a pitched robot faces up its flight within this
 
 
-FIRST_NOSING_ON_LATTICE_MIN_RUNS = 4  # runs a flight needs past a pitched robot's first step for the lattice to place its nosing
+# regular runs a flight needs past a pitched robot's first step for the lattice to place that step's nosing
+FIRST_NOSING_ON_LATTICE_MIN_RUNS = 4
 NOSING_SHIFT_FACTOR = 1.5  # a nosing measured off by up to this many max_run_deviation_m...
 
 
