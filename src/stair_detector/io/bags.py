@@ -27,6 +27,8 @@ from stair_detector.errors import StairDetectorError
 POINTCLOUD2 = "sensor_msgs/PointCloud2"
 LASERSCAN = "sensor_msgs/LaserScan"
 STRING = "std_msgs/String"
+TF_MSGTYPE = "tf2_msgs/msg/TFMessage"  # as the type store names it
+TF_TOPIC, TF_STATIC_TOPIC = "/tf", "/tf_static"
 
 # What the ROS node publishes (`pod`, `stube` relative to the root namespace, `~staircases` of
 # the node `stair_detector`), so that a result bag plays back like the live node.
@@ -94,8 +96,8 @@ def typestore():
     lacks; message types are identical in Debian's ROS 1."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     store = get_typestore(Stores.ROS1_NOETIC)
-    if "tf2_msgs/msg/TFMessage" not in store.types:
-        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    if TF_MSGTYPE not in store.types:
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_MSGTYPE))
     return store
 
 

@@ -18,14 +18,13 @@ from typing import Optional
 
 import numpy as np
 
-from stair_detector.io.bags import POINTCLOUD2, BagError, BagWriter
+from stair_detector.io.bags import POINTCLOUD2, TF_MSGTYPE, TF_STATIC_TOPIC, TF_TOPIC, BagError, BagWriter
 from stair_detector.io.files import write_json
 
 CLOUD_TOPIC = "/velodyne_points"
 FRAME_ID = "velodyne"
 BASE_FRAME = "base_footprint"
 ODOM_FRAME = "odom"
-TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 RATE_HZ = 10.0
 SPEED_MPS = 0.5
 START_S = 1_700_000_000.0  # ROS time of the first frame (a fixed date keeps the bag reproducible)
@@ -108,9 +107,9 @@ def _write_tf(bag: BagWriter, sensor_pose_W: np.ndarray, stamp_ns: int, first: b
     base_W = _footprint_pose(sensor_pose_W)
     if first:
         mount = invert_transform(base_W) @ sensor_pose_W
-        bag.write_msg("/tf_static", TF_MSGTYPE, stamp_ns,
+        bag.write_msg(TF_STATIC_TOPIC, TF_MSGTYPE, stamp_ns,
                       T[TF_MSGTYPE](transforms=[transform_stamped(stamp, BASE_FRAME, FRAME_ID, mount)]), latching=True)
-    bag.write_msg("/tf", TF_MSGTYPE, stamp_ns, T[TF_MSGTYPE](transforms=[transform_stamped(stamp, ODOM_FRAME, BASE_FRAME,
+    bag.write_msg(TF_TOPIC, TF_MSGTYPE, stamp_ns, T[TF_MSGTYPE](transforms=[transform_stamped(stamp, ODOM_FRAME, BASE_FRAME,
                                                                                             base_W)]))
 
 

@@ -24,12 +24,13 @@ import numpy as np
 from stair_detector.assembler import (AssemblerError, PoseInterpolator, SweepAssembler, invert_transform,
                                       make_transform)
 from stair_detector.errors import StairDetectorError
+from stair_detector.io.bags import TF_STATIC_TOPIC, TF_TOPIC
 
 _LOG = logging.getLogger(__name__)
 
 LASERSCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage", "tf/msg/tfMessage", "tf/tfMessage")
-TF_TOPICS = ("/tf", "/tf_static")
+TF_TOPICS = (TF_TOPIC, TF_STATIC_TOPIC)
 BATCH_SCANS = 256  # scans projected together: large enough for numpy, small enough for memory
 
 
@@ -196,7 +197,7 @@ def read_tf(source) -> TfTree:
     types = source.topics()
     topics = [t for t in TF_TOPICS if types.get(t) in TF_TYPES]
     for topic, _, msg in source.messages(topics):
-        tree.add_message(msg, static=topic == "/tf_static")
+        tree.add_message(msg, static=topic == TF_STATIC_TOPIC)
     return tree
 
 

@@ -25,12 +25,11 @@ from typing import Optional
 import numpy as np
 
 from stair_detector.errors import StairDetectorError
+from stair_detector.io.bags import TF_MSGTYPE, TF_STATIC_TOPIC, TF_TOPIC
 from stair_detector.io.files import write_json
 from stair_detector.io.recording import truth_path
 
 SCAN_TOPIC = "/scan"
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
 FIXED_FRAME = "odom"
 BASE_FRAME = "base_link"
 LASER_FRAME = "laser"
@@ -124,7 +123,7 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
     store = typestore()
     T = store.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    TFMessage, LaserScan = T["tf2_msgs/msg/TFMessage"], T["sensor_msgs/msg/LaserScan"]
+    TFMessage, LaserScan = T[TF_MSGTYPE], T["sensor_msgs/msg/LaserScan"]
 
     def time_msg(t: float):
         sec = int(math.floor(t))
@@ -157,10 +156,10 @@ def write_tilt_bag(path, seed: int = 0, sweeps: int = 2, *, kind: str = "ascendi
             path.unlink()
         with Writer(path) as writer:
             conns = {} if not odom else {
-                TF_STATIC_TOPIC: writer.add_connection(TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", typestore=store,
+                TF_STATIC_TOPIC: writer.add_connection(TF_STATIC_TOPIC, TF_MSGTYPE, typestore=store,
                                                        latching=1, callerid="/robot_state_publisher")}
             conns.update({
-                TF_TOPIC: writer.add_connection(TF_TOPIC, "tf2_msgs/msg/TFMessage", typestore=store,
+                TF_TOPIC: writer.add_connection(TF_TOPIC, TF_MSGTYPE, typestore=store,
                                                 callerid="/robot_state_publisher"),
                 SCAN_TOPIC: writer.add_connection(SCAN_TOPIC, "sensor_msgs/msg/LaserScan", typestore=store,
                                                   callerid="/hokuyo_node"),
