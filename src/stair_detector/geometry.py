@@ -690,7 +690,7 @@ def _piece_core(piece: np.ndarray) -> np.ndarray:
     centred = piece - piece.mean(axis=0)
     _, vectors = np.linalg.eigh(centred.T @ centred)  # ascending: normal, narrow side, length
     across = rows_times(centred, vectors[:, 1])
-    lo, hi = np.percentile(across, PIECE_CORE_PERCENTILES)
+    lo, hi = sorted_percentiles(np.sort(across), PIECE_CORE_PERCENTILES)
     core = take_rows(centred, (across >= lo) & (across <= hi))
     return core - core.mean(axis=0)
 
