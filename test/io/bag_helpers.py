@@ -7,8 +7,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from stair_detector.io.bags import (LASERSCAN, POINTCLOUD2, STRING, BagReader, BagWriter, string_msg,
-                                    transform_stamped, typestore)
+from stair_detector.io.bags import (LASERSCAN, POINTCLOUD2, STRING, TF_MSGTYPE, TF_STATIC_TOPIC, BagReader, BagWriter,
+                                    string_msg, transform_stamped, typestore)
 from stair_detector.io.pointcloud2 import to_rosbags
 
 T0_S = 1_600_000_000
@@ -124,7 +124,7 @@ def copy_bag(src, dst, change) -> Path:
         for m in bag.messages(list(kinds)):
             msg = change(m.topic, m.deserialize())
             if msg is not None:
-                out.write_msg(m.topic, kinds[m.topic], m.time_ns, msg, latching=m.topic == "/tf_static")
+                out.write_msg(m.topic, kinds[m.topic], m.time_ns, msg, latching=m.topic == TF_STATIC_TOPIC)
     return Path(dst)
 
 
@@ -137,12 +137,12 @@ def miscalibrate_mount(src, dst, roll_deg: float) -> np.ndarray:
     mounts = []
 
     def turned(topic, msg):
-        if topic != "/tf_static":
+        if topic != TF_STATIC_TOPIC:
             return msg
         t = msg.transforms[0]
         q, tr = t.transform.rotation, t.transform.translation
         mounts.append(make_transform([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w]) @ turn)
-        return typestore().types["tf2_msgs/msg/TFMessage"](
+        return typestore().types[TF_MSGTYPE](
             transforms=[transform_stamped(t.header.stamp, t.header.frame_id, t.child_frame_id, mounts[-1])])
 
     copy_bag(src, dst, turned)
