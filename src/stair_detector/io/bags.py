@@ -101,6 +101,12 @@ def typestore():
     return store
 
 
+def ros_time(stamp_ns: int):
+    """The rosbags builtin_interfaces/Time of a stamp in nanoseconds."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return typestore().types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+
+
 def transform_stamped(stamp, parent: str, child: str, matrix: np.ndarray, seq: int = 0):
     """A rosbags geometry_msgs/TransformStamped parent <- child of a 4x4 transform, stamped with
     the builtin_interfaces/Time `stamp`."""

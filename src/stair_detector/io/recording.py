@@ -58,16 +58,14 @@ def sample_scene(seed: int = 0):
 def velodyne_cloud_msg(points: np.ndarray, intensity: np.ndarray, ring: np.ndarray, frame_id: str,
                        stamp_ns: int):
     """A rosbags PointCloud2 with velodyne_pointcloud's XYZIR layout (unorganized, dense)."""
-    from stair_detector.io.bags import typestore
+    from stair_detector.io.bags import ros_time, typestore
     T = typestore().types
     n = len(points)
     cloud = np.zeros(n, dtype=VELODYNE_DTYPE)
     cloud["x"], cloud["y"], cloud["z"] = (points[:, i] for i in range(3))
     cloud["intensity"] = intensity
     cloud["ring"] = ring
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    header = T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                      frame_id=frame_id)
+    header = T["std_msgs/msg/Header"](seq=0, stamp=ros_time(stamp_ns), frame_id=frame_id)
     fields = [T["sensor_msgs/msg/PointField"](name=name, offset=offset, datatype=datatype, count=1)
               for name, offset, datatype in _FIELDS]
     return T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=n, fields=fields, is_bigendian=False,
@@ -100,10 +98,9 @@ def _write_tf(bag: BagWriter, sensor_pose_W: np.ndarray, stamp_ns: int, first: b
     """odom -> base_footprint at the cloud's stamp, and on the first frame the mount base_footprint ->
     velodyne on /tf_static (the simulated robot drives level: its mount stays the same)."""
     from stair_detector.assembler import invert_transform
-    from stair_detector.io.bags import transform_stamped, typestore
+    from stair_detector.io.bags import ros_time, transform_stamped, typestore
     T = typestore().types
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+    stamp = ros_time(stamp_ns)
     base_W = _footprint_pose(sensor_pose_W)
     if first:
         mount = invert_transform(base_W) @ sensor_pose_W
