@@ -236,6 +236,18 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     fits = [fit for fit in (_refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                             for t_try, r_try in starts) if fit is not None]
     best = max(fits, key=lambda fit: fit.score) if fits else None
+    pairs = None  # the lattices refined from the rise and run periodograms paired, fitted when asked for
+    if on_its_flight and risers_in_view:
+        # a robot pitched on a flight may see only its last two or three steps, high above the floor
+        # behind it: the band's slope, taken from so few, pairs the periodograms' rise and run wrongly,
+        # and the lattice settles off both (HDL-32E 8062: a run of 0.19 m and a rise of 0.07 for 0.29
+        # and 0.13). A pair replaces the lattice when it explains clearly more, at an accepted rise
+        # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
+        # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30)
+        pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
+        for fit in pairs:
+            if _accepted(fit.r, fit.t, cfg) and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score):
+                best = fit
     if not risers_in_view and best is not None and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M:
         # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
         # the true one, its treads off its levels, and be rejected as a ramp's (URG 11076: 0.155 m
@@ -248,23 +260,16 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # longer than any accepted (0.55 m for 0.35). The rise and run periodograms paired
         # directly, with nosing 0 where the risers' returns say for that pair, start from the right
         # lattice. Only then, and it must explain clearly more returns: free pairs fit clutter too
-        slopes = (np.tan(np.radians(cfg.slope_min_deg)), np.tan(np.radians(cfg.slope_max_deg)))
+        if pairs is None:
+            pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
         paired = best
         in_range = None  # the best pair whose run is accepted, for a robot on its flight
-        for r_try in rises:
-            for t_try in runs:
-                if not slopes[0] <= r_try / t_try <= slopes[1]:
-                    continue
-                at_risers = _riser_phase(s, h, weight, t_try, r_try)
-                if at_risers is None:
-                    continue
-                fit = _refine(points, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
-                if fit is not None and fit.score > paired.score:
-                    paired = fit
-                if (on_its_flight and fit is not None and fit.t <= cfg.run_max_m
-                        and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
-                        and (in_range is None or fit.score > in_range.score)):
-                    in_range = fit
+        for fit in pairs:
+            if fit.score > paired.score:
+                paired = fit
+            if (on_its_flight and fit.t <= cfg.run_max_m and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
+                    and (in_range is None or fit.score > in_range.score)):
+                in_range = fit
         # the run alone was wrong: a pair that changes the rise too fitted something else
         if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
             best = paired
@@ -292,6 +297,30 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         if half is not None and half.score > best.score:
             best = half
     return best
+
+
+def _paired_fits(points: "_Profile", rises: list, runs: list, cfg: StairsConfig, tol_tread: float,
+                 tol_riser: float) -> list:
+    """The lattices refined from every pair of candidate rise and run within the accepted slopes,
+    nosing 0 where the risers' returns put it for that pair, in the order of the rises, then the runs."""
+    slopes = (np.tan(np.radians(cfg.slope_min_deg)), np.tan(np.radians(cfg.slope_max_deg)))
+    fits = []
+    for r_try in rises:
+        for t_try in runs:
+            if not slopes[0] <= r_try / t_try <= slopes[1]:
+                continue
+            at_risers = _riser_phase(points.s, points.h, points.weight, t_try, r_try)
+            if at_risers is None:
+                continue
+            fit = _refine(points, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, True)
+            if fit is not None:
+                fits.append(fit)
+    return fits
+
+
+def _accepted(r: float, t: float, cfg: StairsConfig) -> bool:
+    """A lattice's rise and run within the accepted ranges, as a flight's must be to be reported."""
+    return cfg.rise_min_m <= r <= cfg.rise_max_m and cfg.run_min_m <= t <= cfg.run_max_m
 
 
 def _riser_phase(s: np.ndarray, h: np.ndarray, weight: np.ndarray, t: float, r: float,
@@ -365,6 +394,9 @@ MAX_LEVEL_RMS_M = 0.015
 PAIRED_SCORE_GAIN = 1.2  # how many more returns a lattice started from the periodograms' pair must explain
 PAIRED_MAX_RISE_CHANGE_M = 0.01
 ON_ITS_FLIGHT_PAIRED_SHARE = 0.95  # ... or, up the flight a pitched robot faces, this share at an accepted run
+# up the flight a pitched robot faces, a pair at an accepted rise and run that explains this much
+# more than the band's lattice wins
+ON_ITS_FLIGHT_PAIRED_GAIN = 1.05
 ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few
 
 

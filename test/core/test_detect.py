@@ -933,6 +933,18 @@ def test_pitched_robot_sees_the_last_steps_of_its_flight(seed, sensor):
     _assert_within_tol(stair, truth)
 
 
+# a robot pitched low on a flight sees only its last two steps, a metre and more above the floor
+# behind it: the band's slope pairs the rise and run wrongly there (HDL-32E 8062: 0.19 m runs and
+# 0.07 m rises for 0.29 and 0.13; 3022: 0.55 m runs for 0.28, rejected). A pair of the periodograms'
+# rise and run that explains clearly more wins; of two about equal (8072: runs of 0.30 and 0.42 m),
+# the first stays
+@pytest.mark.parametrize("seed", [3022, 8062, 8072])
+def test_pitched_robot_low_on_its_flight_sees_the_last_two_steps(seed):
+    stair, truth = _seeded_flight("pitched", seed, "hdl32e")
+    assert stair.direction == "up" and stair.steps == truth.steps_visible == 2
+    _assert_within_tol(stair, truth)
+
+
 # ... but not off it: there such pairs fit a second flight out of walls and boxes (HDL-32E 1112 and
 # URG 7027, one flight each, beside and behind the robot)
 @pytest.mark.parametrize("seed, sensor", [(1112, "hdl32e"), (7027, "urg04lx")])
