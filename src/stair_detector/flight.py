@@ -245,8 +245,11 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
         # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30)
         pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
-        for fit in pairs:
-            if _accepted(fit.r, fit.t, cfg) and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score):
+        for run_tried, fit in pairs:
+            # (a run periodogram's best at the end of its range is no period found: a steep flight's
+            # 0.25 m runs were fitted at 0.45 there, URG 30057)
+            if (run_tried < cfg.run_max_m - 1e-9 and _accepted(fit.r, fit.t, cfg)
+                    and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score)):
                 best = fit
     if not risers_in_view and best is not None and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M:
         # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
@@ -264,7 +267,7 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
             pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
         paired = best
         in_range = None  # the best pair whose run is accepted, for a robot on its flight
-        for fit in pairs:
+        for _, fit in pairs:
             if fit.score > paired.score:
                 paired = fit
             if (on_its_flight and fit.t <= cfg.run_max_m and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
@@ -301,8 +304,9 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
 
 def _paired_fits(points: "_Profile", rises: list, runs: list, cfg: StairsConfig, tol_tread: float,
                  tol_riser: float) -> list:
-    """The lattices refined from every pair of candidate rise and run within the accepted slopes,
-    nosing 0 where the risers' returns put it for that pair, in the order of the rises, then the runs."""
+    """(the run tried, the lattice refined from it) for every pair of candidate rise and run within
+    the accepted slopes, nosing 0 where the risers' returns put it for that pair, in the order of the
+    rises, then the runs."""
     slopes = (np.tan(np.radians(cfg.slope_min_deg)), np.tan(np.radians(cfg.slope_max_deg)))
     fits = []
     for r_try in rises:
@@ -314,7 +318,7 @@ def _paired_fits(points: "_Profile", rises: list, runs: list, cfg: StairsConfig,
                 continue
             fit = _refine(points, at_risers, t_try, r_try, cfg, tol_tread, tol_riser, True)
             if fit is not None:
-                fits.append(fit)
+                fits.append((t_try, fit))
     return fits
 
 

@@ -933,6 +933,14 @@ def test_pitched_robot_sees_the_last_steps_of_its_flight(seed, sensor):
     _assert_within_tol(stair, truth)
 
 
+# ... but not off it: there such pairs fit a second flight out of walls and boxes (HDL-32E 1112 and
+# URG 7027, one flight each, beside and behind the robot)
+@pytest.mark.parametrize("seed, sensor", [(1112, "hdl32e"), (7027, "urg04lx")])
+def test_pitched_robot_finds_no_second_flight_off_its_own(seed, sensor):
+    frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
+    assert len(detect(frame.points, Config(seed=seed)).staircases) == 1
+
+
 # a robot pitched low on a flight sees only its last two steps, a metre and more above the floor
 # behind it: the band's slope pairs the rise and run wrongly there (HDL-32E 8062: 0.19 m runs and
 # 0.07 m rises for 0.29 and 0.13; 3022: 0.55 m runs for 0.28, rejected). A pair of the periodograms'
@@ -945,12 +953,12 @@ def test_pitched_robot_low_on_its_flight_sees_the_last_two_steps(seed):
     _assert_within_tol(stair, truth)
 
 
-# ... but not off it: there such pairs fit a second flight out of walls and boxes (HDL-32E 1112 and
-# URG 7027, one flight each, beside and behind the robot)
-@pytest.mark.parametrize("seed, sensor", [(1112, "hdl32e"), (7027, "urg04lx")])
-def test_pitched_robot_finds_no_second_flight_off_its_own(seed, sensor):
-    frame = simulate(random_scene("pitched", seed, sensor), sensor, seed)
-    assert len(detect(frame.points, Config(seed=seed)).staircases) == 1
+# ... but not from a run periodogram's best at the end of its range, which is no period found: a
+# steep flight's last two steps (URG 30057: 0.25 m runs) were reported at 0.44 m runs from there
+def test_pitched_robot_takes_no_run_from_the_end_of_the_periodograms_range():
+    frame = simulate(random_scene("pitched", 30057, "urg04lx"), "urg04lx", 30057)
+    for stair in detect(frame.points, Config(seed=30057)).staircases:
+        assert abs(stair.run_m - frame.truth.run_m) <= TOL["run_m"], (stair.run_m, frame.truth.run_m)
 
 
 # a tilting laser on a landing, 0.5 m over it, above a flight of 14 steps: the plane through the
