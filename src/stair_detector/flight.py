@@ -245,10 +245,11 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
         # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
         # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30)
         pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
+        longest_period = float(_run_periods(cfg)[-1])
         for run_tried, fit in pairs:
             # (a run periodogram's best at the end of its range is no period found: a steep flight's
-            # 0.25 m runs were fitted at 0.45 there, URG 30057)
-            if (run_tried < cfg.run_max_m - 1e-9 and _accepted(fit.r, fit.t, cfg)
+            # 0.25 m runs were fitted at 0.44 from there, URG 30057)
+            if (run_tried < longest_period and _accepted(fit.r, fit.t, cfg)
                     and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score)):
                 best = fit
     if not risers_in_view and best is not None and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M:
@@ -399,7 +400,7 @@ PAIRED_SCORE_GAIN = 1.2  # how many more returns a lattice started from the peri
 PAIRED_MAX_RISE_CHANGE_M = 0.01
 ON_ITS_FLIGHT_PAIRED_SHARE = 0.95  # ... or, up the flight a pitched robot faces, this share at an accepted run
 # up the flight a pitched robot faces, a pair at an accepted rise and run that explains this much
-# more than the band's lattice wins
+# more than the lattice it would replace (the band's, or a pair before it) wins
 ON_ITS_FLIGHT_PAIRED_GAIN = 1.05
 ALIAS_SCORE_GAIN = 1.1  # how much more of the risers' returns an alias explains when levels hold few
 
@@ -424,9 +425,14 @@ def _periodogram(values: np.ndarray, weight: np.ndarray, periods: np.ndarray, bi
     return np.hypot(rows_times(np.cos(angle), w), rows_times(np.sin(angle), w)) / total
 
 
+def _run_periods(cfg: StairsConfig) -> np.ndarray:
+    """The runs the run periodogram is evaluated at, every 5 mm of the accepted range."""
+    return np.arange(cfg.run_min_m, cfg.run_max_m + 1e-9, 0.005)
+
+
 def _run_candidates(s: np.ndarray, weight: np.ndarray, cfg: StairsConfig) -> list:
     """Runs at which the profile's abscissae repeat: risers stack at one abscissa each, one run apart."""
-    runs = np.arange(cfg.run_min_m, cfg.run_max_m + 1e-9, 0.005)
+    runs = _run_periods(cfg)
     if weight.sum() <= 0:
         return []
     power = _periodogram(s, weight, runs)
