@@ -106,8 +106,8 @@ def _write_tf(bag: BagWriter, sensor_pose_W: np.ndarray, stamp_ns: int, first: b
         mount = invert_transform(base_W) @ sensor_pose_W
         bag.write_msg(TF_STATIC_TOPIC, TF_MSGTYPE, stamp_ns,
                       T[TF_MSGTYPE](transforms=[transform_stamped(stamp, BASE_FRAME, FRAME_ID, mount)]), latching=True)
-    bag.write_msg(TF_TOPIC, TF_MSGTYPE, stamp_ns, T[TF_MSGTYPE](transforms=[transform_stamped(stamp, ODOM_FRAME, BASE_FRAME,
-                                                                                            base_W)]))
+    odom = T[TF_MSGTYPE](transforms=[transform_stamped(stamp, ODOM_FRAME, BASE_FRAME, base_W)])
+    bag.write_msg(TF_TOPIC, TF_MSGTYPE, stamp_ns, odom)
 
 
 def write_simulated_bag(path, sensor: str = "hdl32e", seed: int = 0, n_frames: Optional[int] = None,

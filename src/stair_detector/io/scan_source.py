@@ -24,12 +24,12 @@ import numpy as np
 from stair_detector.assembler import (AssemblerError, PoseInterpolator, SweepAssembler, invert_transform,
                                       make_transform)
 from stair_detector.errors import StairDetectorError
-from stair_detector.io.bags import TF_STATIC_TOPIC, TF_TOPIC
+from stair_detector.io.bags import TF_MSGTYPE, TF_STATIC_TOPIC, TF_TOPIC
 
 _LOG = logging.getLogger(__name__)
 
 LASERSCAN_TYPES = ("sensor_msgs/msg/LaserScan", "sensor_msgs/LaserScan")
-TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage", "tf/msg/tfMessage", "tf/tfMessage")
+TF_TYPES = (TF_MSGTYPE, "tf2_msgs/TFMessage", "tf/msg/tfMessage", "tf/tfMessage")
 TF_TOPICS = (TF_TOPIC, TF_STATIC_TOPIC)
 BATCH_SCANS = 256  # scans projected together: large enough for numpy, small enough for memory
 

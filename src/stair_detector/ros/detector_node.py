@@ -331,8 +331,8 @@ class DetectorNode:
         height = sensor_height_from_translation(tf.transform.translation.z)
         if height is None:
             rospy.logwarn_throttle(TF_WARN_PERIOD_S, f"the cloud frame lies {tf.transform.translation.z:.3f} m above "
-                                                     f"~floor_frame '{self.options.floor_frame}', outside (0, {MAX_SENSOR_HEIGHT_M:g}] m; "
-                                                     f"floor.sensor_height_m as configured")
+                                                     f"~floor_frame '{self.options.floor_frame}', outside "
+                                                     f"(0, {MAX_SENSOR_HEIGHT_M:g}] m; floor.sensor_height_m as configured")
             return self.config
         return with_sensor_height(self.config, height)
 
