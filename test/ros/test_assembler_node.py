@@ -152,12 +152,20 @@ def test_recording_in_sweeps_out_and_staircase_found(ros, tmp_path):
     assert xyz.shape == direct["sweep_0"].shape
     assert np.abs(xyz - direct["sweep_0"]).max() < POINT_TOL_M
 
-    # sweep 2 never turns: ask the rolling buffer for its time window, as laser_assembler clients do
+    # sweep 2 never turns: ask the rolling buffer for its time window, as laser_assembler clients do.
+    # The play command returns once the bag is published; on a loaded machine the node may still be
+    # taking in its last scans (one fresh-clone run got 94,190 of 94,873 points), so the window is
+    # asked again until it holds the whole sweep or 10 s pass
     s2 = truth["sweeps"][1]
-    window = p("assemble", begin=s2["start_s"], end=s2["end_s"], save=str(tmp_path / "window.npy"))
-    assert window["ok"] and window["md5"] == an.ASSEMBLE_SCANS2_MD5, window
+    deadline = time.monotonic() + 10.0
+    while True:
+        window = p("assemble", begin=s2["start_s"], end=s2["end_s"], save=str(tmp_path / "window.npy"))
+        assert window["ok"] and window["md5"] == an.ASSEMBLE_SCANS2_MD5, window
+        xyz2 = np.load(window["path"])
+        if xyz2.shape == direct["sweep_1"].shape or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert window["frame_id"] == "base_link"
-    xyz2 = np.load(window["path"])
     assert xyz2.shape == direct["sweep_1"].shape
     assert np.abs(xyz2 - direct["sweep_1"]).max() < POINT_TOL_M
 
