@@ -200,19 +200,21 @@ def _nearest_elements(s, h, a, t, r, tol_tread, tol_riser, risers_in_view):
     return on_tread, jt, on_riser, jr
 
 
-def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig,
-                tol_tread: float, tol_riser: float, risers_in_view: bool = True,
-                start: Optional[tuple] = None, on_its_flight: bool = False) -> Optional[ProfileFit]:
-    """Fit the periodic tread/riser polyline, anchored so that h = 0 (the floor) is a tread level.
+def refine_lattice(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig, tol_tread: float,
+                   tol_riser: float, risers_in_view: bool, lattice: tuple) -> Optional[ProfileFit]:
+    """The lattice (a, t, r), fitted before on part of these points, refined on them all."""
+    return _refine(_Profile(s, h, weight), *lattice, cfg, tol_tread, tol_riser, risers_in_view)
+
+
+def search_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsConfig, tol_tread: float,
+                   tol_riser: float, risers_in_view: bool = True) -> Optional["ProfileSearch"]:
+    """The lattices started on a profile from its band's slope and its rise and run periodograms, for
+    ProfileSearch.best to choose from; None when no band holds the profile.
 
     A flight seen from above turns its risers away from the sensor: without `risers_in_view` no
-    point is taken for a riser, and the lattice hangs on the treads' nosing edges alone. `start`,
-    the (a, t, r) of a lattice fitted before on part of these points, is refined alone.
-    `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on.
+    point is taken for a riser, and the lattice hangs on the treads' nosing edges alone.
     """
     points = _Profile(s, h, weight)
-    if start is not None:
-        return _refine(points, *start, cfg, tol_tread, tol_riser, risers_in_view)
     init = slope_band_init(points, cfg)
     if init is None:
         return None
@@ -235,72 +237,102 @@ def fit_profile(s: np.ndarray, h: np.ndarray, weight: np.ndarray, cfg: StairsCon
     starts += [(t_try, t_try * tan_a) for t_try in runs]
     fits = [fit for fit in (_refine(points, a, t_try, r_try, cfg, tol_tread, tol_riser, risers_in_view)
                             for t_try, r_try in starts) if fit is not None]
-    best = max(fits, key=lambda fit: fit.score) if fits else None
-    pairs = None  # the lattices refined from the rise and run periodograms paired, fitted when asked for
-    if on_its_flight and risers_in_view:
-        # a robot pitched on a flight may see only its last two or three steps, high above the floor
-        # behind it: the band's slope, taken from so few, pairs the periodograms' rise and run wrongly,
-        # and the lattice settles off both (HDL-32E 8062: a run of 0.19 m and a rise of 0.07 for 0.29
-        # and 0.13). A pair replaces the lattice when it explains clearly more, at an accepted rise
-        # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
-        # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30)
-        pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
-        longest_period = float(_run_periods(cfg)[-1])
-        for run_tried, fit in pairs:
-            # (a run periodogram's best at the end of its range is no period found: a steep flight's
-            # 0.25 m runs were fitted at 0.44 from there, URG 30057)
-            if (run_tried < longest_period and _accepted(fit.r, fit.t, cfg)
-                    and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score)):
-                best = fit
-    if not risers_in_view and best is not None and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M:
-        # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
-        # the true one, its treads off its levels, and be rejected as a ramp's (URG 11076: 0.155 m
-        # rises for 0.170): the best whose treads lie on their levels wins, when one does
-        on_levels = [fit for fit in fits if _level_rms(fit, points.h_w, points.weight_w) <= MAX_LEVEL_RMS_M]
-        best = max(on_levels, key=lambda fit: fit.score) if on_levels else best
-    if best is not None and risers_in_view and best.t > cfg.run_max_m:
-        # the band's slope pairs each rise with a run and puts nosing 0 at a; a far flight's few
-        # returns tilt it (HDL-32E 8070: 19 deg for 29), and the lattice then settles on a run
-        # longer than any accepted (0.55 m for 0.35). The rise and run periodograms paired
-        # directly, with nosing 0 where the risers' returns say for that pair, start from the right
-        # lattice. Only then, and it must explain clearly more returns: free pairs fit clutter too
-        if pairs is None:
-            pairs = _paired_fits(points, rises, runs, cfg, tol_tread, tol_riser)
-        paired = best
-        in_range = None  # the best pair whose run is accepted, for a robot on its flight
-        for _, fit in pairs:
-            if fit.score > paired.score:
-                paired = fit
-            if (on_its_flight and fit.t <= cfg.run_max_m and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
-                    and (in_range is None or fit.score > in_range.score)):
-                in_range = fit
-        # the run alone was wrong: a pair that changes the rise too fitted something else
-        if paired.score >= PAIRED_SCORE_GAIN * best.score and abs(paired.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M:
-            best = paired
-        elif in_range is not None and in_range.score >= ON_ITS_FLIGHT_PAIRED_SHARE * best.score:
-            # a robot pitched on a flight sees its last steps above it, two risers and the tread
-            # between (HDL-32E 2002), whose run no band slope pins: a pair at an accepted run that
-            # explains about as much beats a lattice rejected for its run. Only up the flight it
-            # faces: elsewhere such pairs fit boxes, ramps and walls as well
-            best = in_range
-    if best is not None and risers_in_view and best.r < cfg.rise_min_m:
-        # a lattice of half the rise and run holds every tread, on every other level, but only the
-        # upper half of each riser: the lattice of every other level explains more returns
-        # (HDL-32E 11050: 1.6 times). On a ramp, whose ring arcs lie at every level, fewer
-        double = _refine(points, best.a, 2.0 * best.t, 2.0 * best.r, cfg, tol_tread, tol_riser, True)
-        if double is not None and double.score >= best.score:
-            best = double
-    if best is not None and risers_in_view:
-        best = _resolve_alias(best, points, cfg, tol_tread, tol_riser)
-    elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:
-        # seen from above, a lattice of every other tread (twice the rise and run) holds an
-        # unbroken run of strips too; the true one holds the strips in between as well. Only
-        # within the accepted ranges: half a small rise puts a level within the tolerance of
-        # nearly every height, and some clutter makes a strip there
-        half = _refine(points, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
-        if half is not None and half.score > best.score:
-            best = half
-    return best
+    return ProfileSearch(points, cfg, tol_tread, tol_riser, risers_in_view, rises, runs, fits)
+
+
+@dataclass(eq=False)
+class ProfileSearch:
+    """The lattices started on one profile; `best` chooses the lattice of the flight from them."""
+    points: "_Profile"
+    cfg: StairsConfig
+    tol_tread: float
+    tol_riser: float
+    risers_in_view: bool
+    rises: list  # the candidate rises and runs the lattices were started from
+    runs: list
+    fits: list  # the lattices refined from the band's starts
+
+    @functools.cached_property
+    def pairs(self) -> list:
+        """The lattices refined from the rise and run periodograms paired (_paired_fits), fitted when
+        first asked for: a second guess, and one up a pitched robot's flight."""
+        return _paired_fits(self.points, self.rises, self.runs, self.cfg, self.tol_tread, self.tol_riser)
+
+    def best(self, on_its_flight: bool = False, try_pairs: bool = False) -> Optional[ProfileFit]:
+        """The periodic tread/riser polyline that fits the profile, anchored so that h = 0 (the floor)
+        is a tread level, or None.
+
+        `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on.
+        `try_pairs`: the periodograms' pairs may replace the band's lattice as they do up such a
+        flight, anywhere: a second guess, for when the lattice chosen without them was rejected.
+        """
+        points, cfg, tol_tread, tol_riser = self.points, self.cfg, self.tol_tread, self.tol_riser
+        risers_in_view, fits = self.risers_in_view, self.fits
+        best = max(fits, key=lambda fit: fit.score) if fits else None
+        if (on_its_flight or try_pairs) and risers_in_view:
+            # a robot pitched on a flight may see only its last two or three steps, high above the floor
+            # behind it: the band's slope, taken from so few, pairs the periodograms' rise and run wrongly,
+            # and the lattice settles off both (HDL-32E 8062: a run of 0.19 m and a rise of 0.07 for 0.29
+            # and 0.13). A pair replaces the lattice when it explains clearly more, at an accepted rise
+            # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
+            # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30). A second guess takes them
+            # the same way
+            longest_period = float(_run_periods(cfg)[-1])
+            for run_tried, fit in self.pairs:
+                # (a run periodogram's best at the end of its range is no period found: a steep flight's
+                # 0.25 m runs were fitted at 0.44 from there, URG 30057)
+                if (run_tried < longest_period and _accepted(fit.r, fit.t, cfg)
+                        and (best is None or fit.score >= ON_ITS_FLIGHT_PAIRED_GAIN * best.score)):
+                    best = fit
+        if (not risers_in_view and best is not None
+                and _level_rms(best, points.h_w, points.weight_w) > MAX_LEVEL_RMS_M):
+            # seen from above, a lattice at a wrong rise can hold a longer unbroken run of strips than
+            # the true one, its treads off its levels, and be rejected as a ramp's (URG 11076: 0.155 m
+            # rises for 0.170): the best whose treads lie on their levels wins, when one does
+            on_levels = [fit for fit in fits if _level_rms(fit, points.h_w, points.weight_w) <= MAX_LEVEL_RMS_M]
+            best = max(on_levels, key=lambda fit: fit.score) if on_levels else best
+        if best is not None and risers_in_view and best.t > cfg.run_max_m:
+            # the band's slope pairs each rise with a run and puts nosing 0 at a; a far flight's few
+            # returns tilt it (HDL-32E 8070: 19 deg for 29), and the lattice then settles on a run
+            # longer than any accepted (0.55 m for 0.35). The rise and run periodograms paired
+            # directly, with nosing 0 where the risers' returns say for that pair, start from the right
+            # lattice. Only then, and it must explain clearly more returns: free pairs fit clutter too
+            best_pair = best
+            in_range = None  # the best pair whose run is accepted, for a robot on its flight
+            for _, fit in self.pairs:
+                if fit.score > best_pair.score:
+                    best_pair = fit
+                if (on_its_flight and fit.t <= cfg.run_max_m and abs(fit.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M
+                        and (in_range is None or fit.score > in_range.score)):
+                    in_range = fit
+            # the run alone was wrong: a pair that changes the rise too fitted something else
+            if (best_pair.score >= PAIRED_SCORE_GAIN * best.score
+                    and abs(best_pair.r - best.r) <= PAIRED_MAX_RISE_CHANGE_M):
+                best = best_pair
+            elif in_range is not None and in_range.score >= ON_ITS_FLIGHT_PAIRED_SHARE * best.score:
+                # a robot pitched on a flight sees its last steps above it, two risers and the tread
+                # between (HDL-32E 2002), whose run no band slope pins: a pair at an accepted run that
+                # explains about as much beats a lattice rejected for its run. Only up the flight it
+                # faces: elsewhere such pairs fit boxes, ramps and walls as well
+                best = in_range
+        if best is not None and risers_in_view and best.r < cfg.rise_min_m:
+            # a lattice of half the rise and run holds every tread, on every other level, but only the
+            # upper half of each riser: the lattice of every other level explains more returns
+            # (HDL-32E 11050: 1.6 times). On a ramp, whose ring arcs lie at every level, fewer
+            double = _refine(points, best.a, 2.0 * best.t, 2.0 * best.r, cfg, tol_tread, tol_riser, True)
+            if double is not None and double.score >= best.score:
+                best = double
+        if best is not None and risers_in_view:
+            best = _resolve_alias(best, points, cfg, tol_tread, tol_riser)
+        elif best is not None and 0.5 * best.r >= cfg.rise_min_m and 0.5 * best.t >= cfg.run_min_m:
+            # seen from above, a lattice of every other tread (twice the rise and run) holds an
+            # unbroken run of strips too; the true one holds the strips in between as well. Only
+            # within the accepted ranges: half a small rise puts a level within the tolerance of
+            # nearly every height, and some clutter makes a strip there
+            half = _refine(points, best.a, 0.5 * best.t, 0.5 * best.r, cfg, tol_tread, tol_riser, False)
+            if half is not None and half.score > best.score:
+                best = half
+        return best
 
 
 def _paired_fits(points: "_Profile", rises: list, runs: list, cfg: StairsConfig, tol_tread: float,

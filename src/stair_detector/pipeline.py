@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 from . import geometry as geo
 from .config import Config
-from .flight import MAX_LEVEL_RMS_M, NONE, FlightFrame, fit_profile, is_strip, max_strip_depth_m, tread_interior
+from .flight import (MAX_LEVEL_RMS_M, NONE, FlightFrame, is_strip, max_strip_depth_m, refine_lattice, search_profile,
+                     tread_interior)
 from .railing import find_railings
 from .result import DetectionResult, Floor, Staircase
 
@@ -28,9 +29,16 @@ from .result import DetectionResult, Floor, Staircase
 log = logging.getLogger("stair_detector.detect")
 
 
-def _reject(why: str, *args) -> None:
+class _Rejected(NamedTuple):
+    """Why _measure rejected a lattice; `lattice_off` when what failed points to the lattice's rise or run
+    being wrong rather than to the returns being no flight's."""
+    why: str
+    lattice_off: bool
+
+
+def _reject(why: str, *args, lattice_off: bool = False) -> _Rejected:
     log.debug("flight candidate rejected: " + why, *args)
-    return None
+    return _Rejected(why, lattice_off)
 
 
 class _Timer:
@@ -787,11 +795,30 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     tol_tread = max(cfg.level_tolerance_m, 0.02)
     tol_riser = tol_tread + 0.02
     s = geo.rows_times(p[:, :2], d)
-    fit = fit_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, start=lattice,
-                      on_its_flight=_faces_up_along(R, d))
+    on_its_flight = _faces_up_along(R, d)
+    if lattice is not None:
+        search, fit = None, refine_lattice(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view, lattice)
+    else:
+        search = search_profile(s, h, weight, cfg, tol_tread, tol_riser, risers_in_view)
+        fit = None if search is None else search.best(on_its_flight=on_its_flight)
     if fit is None:
         return None, None
-    return _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser), fit
+    measured = _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser)
+    if isinstance(measured, _Rejected) and measured.lattice_off and search is not None and risers_in_view \
+            and not on_its_flight:
+        # a lattice at half the rise, or at a run the band's slope paired wrongly, measures steps of
+        # uneven rise or climbs more gently than its returns (HDL-32E 17090: 0.43 m runs for 0.34,
+        # 26040: 0.089 m rises for 0.164). The periodograms' pairs, which up a pitched robot's flight
+        # are tried first, are then a second guess; kept, like _fit_seed's, only when clearly
+        # confident: anywhere else free pairs fit clutter too (tried on every box, they gave 39 false
+        # flights in 5,280 clouds, at confidences of 0.31 to 0.59, for 3 more flights at 0.70 to 0.73)
+        second = search.best(try_pairs=True)
+        if second is not None and (second.a, second.t, second.r) != (fit.a, fit.t, fit.r):
+            again = _measure(second, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config,
+                             tol_riser)
+            if not isinstance(again, _Rejected) and again[1].confidence >= RETRY_MIN_CONFIDENCE:
+                return again, second
+    return (None if isinstance(measured, _Rejected) else measured), fit
 
 
 def _climb_direction(xy, h, weight, d, risers_in_view, cfg) -> np.ndarray:
@@ -1086,8 +1113,9 @@ def _to_side_walls(g_pts, g_nrm, d, lat_lo, lat_hi, s_span, z_span, reach_m: flo
 
 def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, config, tol_riser):
     """Steps, per-step rise and run, width and nosings from the fitted polyline's inliers, of the
-    profile's points p (the rows idx of g_pts), along d at s and h above the floor; the
-    `overhung` points (weightless, under a rail) count towards a step being seen."""
+    profile's points p (the rows idx of g_pts), along d at s and h above the floor, as (score,
+    Staircase, member rows, FlightFrame), or _Rejected; the `overhung` points (weightless, under a
+    rail) count towards a step being seen."""
     cfg = config.stairs
     lat_dir = np.array([-d[1], d[0]])
     a, t, r = fit.a, fit.t, fit.r
@@ -1256,7 +1284,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
             n_ok = i + 1
             break
     if n_ok < cfg.min_steps:
-        return _reject("%d regular steps, fewer than min_steps", n_ok)
+        return _reject("%d regular steps, fewer than min_steps", n_ok, lattice_off=True)
     steps, rises, runs = steps[:n_ok], rises[:n_ok], runs[:n_ok - 1]
     nosings, step_members, step_extent = nosings[:n_ok], step_members[:n_ok], step_extent[:n_ok]
 
@@ -1279,7 +1307,8 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         # the steps' returns lie in the band between the nosing line and the inner corners, which
         # climbs at the lattice's slope: returns climbing clearly steeper were fitted at too small a
         # rise (a box, a wall)
-        return _reject("returns climb at %.1f deg, steeper than the steps' %.1f deg", cloud_slope, lattice_slope)
+        return _reject("returns climb at %.1f deg, steeper than the steps' %.1f deg", cloud_slope, lattice_slope,
+                       lattice_off=True)
     if direction == "up" and on_steps.sum() >= 10 and band_depth < MIN_BAND_DEPTH:
         # steps fill the band between the nosing line and the inner corners, one rise deep;
         # a lidar's rings on a ramp make flat arcs that pass for treads but lie on one line

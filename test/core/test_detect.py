@@ -961,6 +961,25 @@ def test_pitched_robot_takes_no_run_from_the_end_of_the_periodograms_range():
         assert abs(stair.run_m - frame.truth.run_m) <= TOL["run_m"], (stair.run_m, frame.truth.run_m)
 
 
+# seen from level ground, a lattice whose rise and run the band's slope paired wrongly is rejected
+# as measured: at 0.43 m runs for 0.34 (HDL-32E 17090) its steps' rises are uneven, at half the rise
+# (26040: 0.089 m for 0.164) its returns climb more steeply than its steps. The periodograms' pairs,
+# tried then as a second guess, find the flight
+@pytest.mark.parametrize("seed, sensor", [(17090, "hdl32e"), (26040, "hdl32e"), (15075, "urg04lx")])
+def test_lattice_rejected_for_its_rise_or_run_is_guessed_again_from_the_pairs(seed, sensor):
+    stair, truth = _seeded_flight("ascending", seed, sensor)
+    assert stair is not None and stair.direction == "up" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth)
+
+
+# ... after those rejections alone: a pitched HDL-32E with no flight in view (3072) has a box whose
+# lattice's returns climb too gently for a flight, and a pair fits a flight there at confidence 0.59
+def test_no_second_guess_for_returns_that_climb_too_gently():
+    frame = simulate(random_scene("pitched", 3072, "hdl32e"), "hdl32e", 3072)
+    assert frame.truth.steps_visible == 0
+    assert detect(frame.points, Config(seed=3072)).staircases == []
+
+
 # a tilting laser on a landing, 0.5 m over it, above a flight of 14 steps: the plane through the
 # treads' strips, 7 cm under the sensor, was the largest level and the up (29 deg off), its tread
 # strips' normals bent toward it by neighbourhoods that cross their edges. A level that near the
