@@ -810,8 +810,9 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
         # uneven rise or climbs more gently than its returns (HDL-32E 17090: 0.43 m runs for 0.34,
         # 26040: 0.089 m rises for 0.164). The periodograms' pairs, which up a pitched robot's flight
         # are tried first, are then a second guess; kept, like _fit_seed's, only when clearly
-        # confident: anywhere else free pairs fit clutter too (tried on every box, they gave 39 false
-        # flights in 5,280 clouds, at confidences of 0.31 to 0.59, for 3 more flights at 0.70 to 0.73)
+        # confident: anywhere else free pairs fit clutter too (tried first on every box, they gave 39
+        # more false flights on 3,720 clouds, the 36 checked at confidences of 0.31 to 0.59, for 3
+        # more flights at 0.70 to 0.73)
         second = search.best(try_pairs=True)
         if second is not None and (second.a, second.t, second.r) != (fit.a, fit.t, fit.r):
             again = _measure(second, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config,
