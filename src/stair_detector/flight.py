@@ -258,11 +258,27 @@ class ProfileSearch:
         first asked for: a second guess, and one up a pitched robot's flight."""
         return _paired_fits(self.points, self.rises, self.runs, self.cfg, self.tol_tread, self.tol_riser)
 
-    def best(self, on_its_flight: bool = False, try_pairs: bool = False) -> Optional[ProfileFit]:
+    @functools.cached_property
+    def riser_lattices(self) -> list:
+        """(the run tried, the lattice refined from it) for every candidate run, at the rise between
+        the tops of its risers' returns (_lattice_from_risers), fitted when first asked for."""
+        fits = []
+        for t_try in self.runs:
+            start = _lattice_from_risers(self.points, t_try, self.tol_tread, self.cfg.min_step_points)
+            if start is None:
+                continue
+            fit = _refine(self.points, start[0], t_try, start[1], self.cfg, self.tol_tread, self.tol_riser, True)
+            if fit is not None:
+                fits.append((t_try, fit))
+        return fits
+
+    def best(self, on_its_flight: bool = False, try_pairs: bool = False,
+             from_risers: bool = True) -> Optional[ProfileFit]:
         """The periodic tread/riser polyline that fits the profile, anchored so that h = 0 (the floor)
         is a tread level, or None.
 
-        `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on.
+        `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on;
+        there the lattices of the risers' tops are tried too, unless not `from_risers`.
         `try_pairs`: the periodograms' pairs may replace the band's lattice as they do up such a
         flight, anywhere: a second guess, for when the lattice chosen without them was rejected.
         """
@@ -276,9 +292,13 @@ class ProfileSearch:
             # and 0.13). A pair replaces the lattice when it explains clearly more, at an accepted rise
             # and run, as a flight's must be to be reported; a near tie is no evidence (HDL-32E 8072: runs
             # of 0.30 m and 0.42 explain 1,800 and 1,833 returns, for 0.30). A second guess takes them
-            # the same way
+            # the same way. Looking up the flight, the robot sees its risers whole and next to none of
+            # its treads, whose few levels may leave the rise periodogram without the true rise
+            # (HDL-32E 1052: 0.181, 0.203 and 0.193 m for 0.170), and the lattice settles one level
+            # off (0.190 m, the first step seen missed): the lattices of the risers' tops compete too
             longest_period = float(_run_periods(cfg)[-1])
-            for run_tried, fit in self.pairs:
+            from_tops = self.riser_lattices if on_its_flight and from_risers else []
+            for run_tried, fit in self.pairs + from_tops:
                 # (a run periodogram's best at the end of its range is no period found: a steep flight's
                 # 0.25 m runs were fitted at 0.44 from there, URG 30057)
                 if (run_tried < longest_period and _accepted(fit.r, fit.t, cfg)
@@ -353,6 +373,45 @@ def _paired_fits(points: "_Profile", rises: list, runs: list, cfg: StairsConfig,
             if fit is not None:
                 fits.append((t_try, fit))
     return fits
+
+
+RISER_TOP_PERCENTILE = 95  # a riser's top, its nosing, where this share of its returns lies below
+
+
+def _lattice_from_risers(points: "_Profile", t: float, tol_m: float, min_returns: int,
+                         bin_m: float = 0.01) -> Optional[tuple]:
+    """(a, r) of the lattice of run t whose risers stand where the profile's abscissae pile up, one
+    run apart, and whose rise is the step between neighbouring risers' tops (the median), nosing j
+    at height j r; None without two neighbouring risers of `min_returns` returns or more.
+
+    A riser's returns stand within `tol_m` of its abscissa from the nosing below to its own: however
+    few returns its levels hold, its top is a nosing.
+    """
+    s, h, weight = points.s_w, points.h_w, points.weight_w
+    if len(s) < 2 * min_returns or t <= 0:
+        return None
+    n_bins = max(int(np.ceil(t / bin_m)), 3)
+    counts = np.bincount(np.minimum((np.mod(s, t) / bin_m).astype(np.int64), n_bins - 1), weights=weight,
+                         minlength=n_bins)
+    smooth = counts + 0.5 * (np.roll(counts, 1) + np.roll(counts, -1))  # (the phase wraps around)
+    phase = (int(np.argmax(smooth)) + 0.5) * bin_m
+    riser = np.round((s - phase) / t)
+    on = np.abs(s - phase - riser * t) <= tol_m
+    if np.count_nonzero(on) < 2 * min_returns:
+        return None
+    risers, member, n = np.unique(riser[on], return_inverse=True, return_counts=True)
+    h_on = h[on]
+    tops = np.array([np.percentile(h_on[member == i], RISER_TOP_PERCENTILE) if n[i] >= min_returns else np.nan
+                     for i in range(len(risers))])
+    rises = np.diff(tops)[np.diff(risers) == 1]
+    rises = rises[np.isfinite(rises) & (rises > 0)]
+    if len(rises) == 0:
+        return None
+    r = float(np.median(rises))
+    seen = np.isfinite(tops)
+    # riser k of the grid is nosing j = k + offset of the lattice
+    offset = float(np.median(np.round(tops[seen] / r) - risers[seen]))
+    return phase - offset * t, r
 
 
 def _accepted(r: float, t: float, cfg: StairsConfig) -> bool:

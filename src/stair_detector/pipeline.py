@@ -804,6 +804,16 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
     if fit is None:
         return None, None
     measured = _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser)
+    if isinstance(measured, _Rejected) and search is not None and on_its_flight and risers_in_view:
+        # a lattice of the risers' tops that explains more returns but is rejected as measured does
+        # not lose the flight the lattice chosen without them measures (HDL-32E 32022, in a set not
+        # tuned on)
+        without = search.best(on_its_flight=True, from_risers=False)
+        if without is not None and (without.a, without.t, without.r) != (fit.a, fit.t, fit.r):
+            again = _measure(without, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config,
+                             tol_riser)
+            if not isinstance(again, _Rejected):
+                return again, without
     if isinstance(measured, _Rejected) and measured.lattice_off and search is not None and risers_in_view \
             and not on_its_flight:
         # a lattice at half the rise, or at a run the band's slope paired wrongly, measures steps of

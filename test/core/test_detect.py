@@ -953,6 +953,16 @@ def test_pitched_robot_low_on_its_flight_sees_the_last_two_steps(seed):
     _assert_within_tol(stair, truth)
 
 
+# looking up its flight, a pitched robot sees the risers whole and few treads: the rise periodogram
+# can miss the true rise, and the lattice settles one level off (HDL-32E 1052: 0.190 m for 0.170,
+# the first step seen missed; 7082: 0.244 m for 0.163). The risers' tops give the rise
+@pytest.mark.parametrize("seed", [1052, 7082])
+def test_pitched_robot_takes_the_rise_from_its_risers_tops(seed):
+    stair, truth = _seeded_flight("pitched", seed, "hdl32e")
+    assert stair.direction == "up" and stair.steps == truth.steps_visible, stair
+    _assert_within_tol(stair, truth)
+
+
 # ... but not from a run periodogram's best at the end of its range, which is no period found: a
 # steep flight's last two steps (URG 30057: 0.25 m runs) were reported at 0.44 m runs from there
 def test_pitched_robot_takes_no_run_from_the_end_of_the_periodograms_range():

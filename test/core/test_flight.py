@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stair_detector.flight import _riser_phase
+from stair_detector.flight import _lattice_from_risers, _Profile, _riser_phase
 
 
 def _profile(a: float, t: float, r: float, steps: int, rng: np.random.Generator, noise_m: float = 0.005):
@@ -30,3 +30,21 @@ def test_riser_phase_of_nothing_is_none():
     empty = np.zeros(0)
     assert _riser_phase(empty, empty, empty, 0.3, 0.17) is None
     assert _riser_phase(np.ones(3), np.ones(3), np.ones(3), 0.0, 0.17) is None
+
+
+# a pitched robot's view up its flight: risers 5 to 10 whole, none of the treads nor the floor
+@pytest.mark.parametrize("a,t,r", [(-0.92, 0.275, 0.17), (0.4, 0.32, 0.19), (-1.3, 0.25, 0.15)])
+def test_lattice_from_risers_tops_gives_the_rise_and_nosing_zero(a, t, r):
+    rng = np.random.default_rng(11)
+    s = np.concatenate([np.full(60, a + j * t) for j in range(5, 11)]) + rng.normal(0, 0.005, 360)
+    h = np.concatenate([rng.uniform((j - 1) * r, j * r, 60) for j in range(5, 11)])
+    found = _lattice_from_risers(_Profile(s, h, np.ones(len(s))), t, 0.02, 10)
+    assert found is not None
+    assert found[1] == pytest.approx(r, abs=0.005)
+    assert found[0] == pytest.approx(a, abs=0.015)
+
+
+def test_lattice_from_one_riser_is_none():
+    rng = np.random.default_rng(3)
+    s, h = np.full(60, 1.0) + rng.normal(0, 0.005, 60), rng.uniform(0.0, 0.17, 60)
+    assert _lattice_from_risers(_Profile(s, h, np.ones(60)), 0.3, 0.02, 10) is None
