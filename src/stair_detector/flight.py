@@ -278,7 +278,7 @@ class ProfileSearch:
         is a tread level, or None.
 
         `on_its_flight`: the profile runs up the flight a pitched robot faces, the one it stands on;
-        there the lattices of the risers' tops are tried too, unless not `from_risers`.
+        there the lattices of the risers' tops are tried too, with `from_risers`.
         `try_pairs`: the periodograms' pairs may replace the band's lattice as they do up such a
         flight, anywhere: a second guess, for when the lattice chosen without them was rejected.
         """
