@@ -400,9 +400,10 @@ def _lattice_from_risers(points: "_Profile", t: float, tol_m: float, min_returns
     if np.count_nonzero(on) < 2 * min_returns:
         return None
     risers, member, n = np.unique(riser[on], return_inverse=True, return_counts=True)
-    h_on = h[on]
-    tops = np.array([np.percentile(h_on[member == i], RISER_TOP_PERCENTILE) if n[i] >= min_returns else np.nan
-                     for i in range(len(risers))])
+    # each riser's heights in a run of their own, ascending: every top in one call
+    h_by_riser = h[on][np.lexsort((h[on], member))]
+    tops = run_percentiles(h_by_riser, np.cumsum(n) - n, n, RISER_TOP_PERCENTILE)
+    tops[n < min_returns] = np.nan
     rises = np.diff(tops)[np.diff(risers) == 1]
     rises = rises[np.isfinite(rises) & (rises > 0)]
     if len(rises) == 0:
