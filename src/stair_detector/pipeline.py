@@ -803,32 +803,33 @@ def _fit_box(g_pts, g_nrm, candidates, candidate_pts, is_tall, overhung, floor_h
         fit = None if search is None else search.best(on_its_flight=on_its_flight)
     if fit is None:
         return None, None
-    measured = _measure(fit, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config, tol_riser)
-    if isinstance(measured, _Rejected) and search is not None and on_its_flight and risers_in_view:
-        # a lattice of the risers' tops that explains more returns but is rejected as measured does
-        # not lose the flight the lattice chosen without them measures (HDL-32E 32022, in a set not
-        # tuned on)
-        without = search.best(on_its_flight=True, from_risers=False)
-        if without is not None and (without.a, without.t, without.r) != (fit.a, fit.t, fit.r):
-            again = _measure(without, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config,
-                             tol_riser)
-            if not isinstance(again, _Rejected):
-                return again, without
-    if isinstance(measured, _Rejected) and measured.lattice_off and search is not None and risers_in_view \
-            and not on_its_flight:
-        # a lattice at half the rise, or at a run the band's slope paired wrongly, measures steps of
-        # uneven rise or climbs more gently than its returns (HDL-32E 17090: 0.43 m runs for 0.34,
-        # 26040: 0.089 m rises for 0.164). The periodograms' pairs, which up a pitched robot's flight
-        # are tried first, are then a second guess; kept, like _fit_seed's, only when clearly
-        # confident: anywhere else free pairs fit clutter too (tried first on every box, they gave 39
-        # more false flights on 3,720 clouds, the 36 checked at confidences of 0.31 to 0.59, for 3
-        # more flights at 0.70 to 0.73)
-        second = search.best(try_pairs=True)
-        if second is not None and (second.a, second.t, second.r) != (fit.a, fit.t, fit.r):
-            again = _measure(second, d, idx, p, s, h, weight, overhung[idx], g_pts, g_nrm, floor_h, R, config,
-                             tol_riser)
-            if not isinstance(again, _Rejected) and again[1].confidence >= RETRY_MIN_CONFIDENCE:
-                return again, second
+    box_overhung = overhung[idx]
+
+    def measure(lattice_fit):
+        return _measure(lattice_fit, d, idx, p, s, h, weight, box_overhung, g_pts, g_nrm, floor_h, R, config,
+                        tol_riser)
+
+    measured = measure(fit)
+    other = None  # after a rejection, the one other lattice measured, and the confidence it must reach
+    if isinstance(measured, _Rejected) and search is not None and risers_in_view:
+        if on_its_flight:
+            # a lattice of the risers' tops that explains more returns but is rejected as measured
+            # does not lose the flight the lattice chosen without them measures (HDL-32E 32022, in a
+            # set not tuned on)
+            other, min_confidence = search.best(on_its_flight=True, from_risers=False), cfg.min_confidence
+        elif measured.lattice_off:
+            # a lattice at half the rise, or at a run the band's slope paired wrongly, measures steps
+            # of uneven rise or climbs more gently than its returns (HDL-32E 17090: 0.43 m runs for
+            # 0.34, 26040: 0.089 m rises for 0.164). The periodograms' pairs, which up a pitched
+            # robot's flight are tried first, are then a second guess; kept, like _fit_seed's, only
+            # when clearly confident: anywhere else free pairs fit clutter too (tried first on every
+            # box, they gave 39 more false flights on 3,720 clouds, the 36 checked at confidences of
+            # 0.31 to 0.59, for 3 more flights at 0.70 to 0.73)
+            other, min_confidence = search.best(try_pairs=True), RETRY_MIN_CONFIDENCE
+    if other is not None and (other.a, other.t, other.r) != (fit.a, fit.t, fit.r):
+        again = measure(other)
+        if not isinstance(again, _Rejected) and again[1].confidence >= min_confidence:
+            return again, other
     return (None if isinstance(measured, _Rejected) else measured), fit
 
 
