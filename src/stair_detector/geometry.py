@@ -336,6 +336,11 @@ def _up_in_cone(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
             # plane, when sharper than the stand-in too (URG 76: a stand-in 3.1 deg off up, sharper
             # by far than the plane, against an alternative 1.4 deg off, sharper still)
             bar = min(bar, max(SHARPER * level_sharpness(sample, stood_in_for), best_score))
+        # the sharpest alternative, if it clears the bar: taken one at a time, an alternative that
+        # cleared it first raised it past a sharper one after it (URG 25077: a stair plane's
+        # normal 34 deg off, 0.30, then the up square to the walls 1.9 deg off, 0.41, short of 1.5
+        # times 0.30)
+        sharpest, sharpest_score = None, -np.inf
         for alt in others + in_cone:
             if alt is best:
                 continue  # the plane's up (or the walls') is one of the others: scored already
@@ -348,10 +353,9 @@ def _up_in_cone(points: np.ndarray, normals: np.ndarray, rng: np.random.Generato
                 # stair plane 25 deg off, thin, taken for the largest level, and the floor, 0.0)
                 continue
             score = level_sharpness(sample, alt)
-            if score > bar:
-                best, best_score = alt, score
-                bar = SHARPER * best_score
-        return best
+            if score > sharpest_score:
+                sharpest, sharpest_score = alt, score
+        return sharpest if sharpest_score > bar else best
     if not candidates:
         return np.array([0.0, 0.0, 1.0])
     if in_cone:

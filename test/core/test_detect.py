@@ -785,6 +785,20 @@ def test_vote_moved_far_by_its_points_is_no_treads_up():
     assert _best(result).steps == frame.truth.steps_visible
 
 
+# URG 25077 (seed set 25000): the treads' up standing in for the stair plane is 6.9 deg off; a
+# stair plane's normal 34 deg off beats it, and then the up square to the walls, 1.9 deg off and
+# the sharpest of all, fell short of the bar the first one had raised. Up came out 34 deg off and
+# no flight was found
+def test_sharpest_alternative_up_wins_whatever_the_order_it_is_scored_in():
+    seed = 25077
+    frame = simulate(random_scene("pitched", seed, "urg04lx"), "urg04lx", seed)
+    result = detect(frame.points, Config(seed=seed))
+    assert _up_error_deg(result, frame.truth) < 2.0
+    stair = _best(result)
+    assert stair.direction == "up" and abs(stair.steps - frame.truth.steps_visible) <= 1, stair.steps
+    assert abs(stair.rise_m - frame.truth.rise_m) <= TOL["rise_m"], stair.rise_m
+
+
 # pool scenes URG 2037 and HDL-32E 2072: a robot pitched on the flight sees the treads above it
 # from below, grazed, their returns a few degrees off level; the upright risers hold the returns
 @pytest.mark.parametrize("seed,sensor", [(2037, "urg04lx"), (2072, "hdl32e")])
