@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from .config import StairsConfig
-from .geometry import rows_times, run_percentiles, smooth3, sorted_median, sorted_percentiles
+from .geometry import fit_line, rows_times, run_percentiles, smooth3, sorted_median, sorted_percentiles
 
 
 @dataclass(eq=False)
@@ -665,8 +665,7 @@ def _nosing_line(js: np.ndarray, ss: np.ndarray) -> tuple:
         near = np.abs(ss - (a + run * js)) <= 0.5 * abs(run)
         if 2 <= near.sum() < len(js):
             js, ss = js[near], ss[near]
-    run, a = np.polyfit(js, ss, 1)
-    return float(run), float(a)
+    return fit_line(js, ss)
 
 
 def _plausible(r: float, t: float, cfg: StairsConfig) -> bool:
@@ -722,20 +721,7 @@ def _refine(points: _Profile, a, t, r, cfg, tol_tread, tol_riser, risers_in_view
             ss = np.array([e for _, e, _ in strips])
             new_t, new_a = _nosing_line(js, ss)
         elif len(jr) >= 3 and jr.min() != jr.max():
-            # the weighted design matrix [1, j] written in place: np.stack costs more than the fit
-            # (+ 0.0: an index of -0.0, as rint leaves it, is the 0.0 an int index gave)
-            A = np.empty((len(jr), 2))
-            if ones:
-                A[:, 0] = 1.0
-                np.add(jr, 0.0, out=A[:, 1])
-                rhs = s.take(rsel)
-            else:
-                w = np.sqrt(weight.take(rsel))
-                A[:, 0] = w
-                np.multiply(jr + 0.0, w, out=A[:, 1])
-                rhs = s.take(rsel) * w
-            sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-            new_a, new_t = float(sol[0]), float(sol[1])
+            new_t, new_a = fit_line(jr, s.take(rsel), None if ones else weight.take(rsel))
         elif len(jr) >= 3:
             # one riser: keep the run, slide the lattice so that riser sits where it was seen
             j0 = int(jr[0])

@@ -710,6 +710,22 @@ def _rms_distance(points: np.ndarray, normal: np.ndarray, d: float) -> float:
     return float(np.sqrt(np.mean((rows_times(points, normal) + d) ** 2)))
 
 
+def fit_line(x: np.ndarray, y: np.ndarray, weight: Optional[np.ndarray] = None) -> tuple:
+    """(slope, intercept) of the (weighted) least-squares line y = intercept + slope x, from sums
+    centred on the mean abscissa: np.polyfit and np.linalg.lstsq take an SVD and checks that cost
+    several times these sums for a line. The abscissae must not all be equal."""
+    if weight is None:
+        x_mean, y_mean = x.sum() / len(x), y.sum() / len(y)
+        dx = x - x_mean
+        slope = float((dx * y).sum() / (dx * dx).sum())
+    else:
+        w_sum = weight.sum()
+        x_mean, y_mean = (weight * x).sum() / w_sum, (weight * y).sum() / w_sum
+        dx = x - x_mean
+        slope = float((weight * dx * y).sum() / (weight * dx * dx).sum())
+    return slope, float(y_mean - slope * x_mean)
+
+
 def fit_plane_lsq(points: np.ndarray) -> tuple:
     """(unit normal, d) of the least-squares plane n.p + d = 0."""
     centroid = column_means(points)

@@ -1308,7 +1308,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         # seen from above only treads show; they sit at whole rises, ring arcs on a ramp do not
         return _reject("tread heights off the rise lattice: a ramp")
     band_depth = float(np.std(h[on_steps] - s[on_steps] * (r / t)) / r) if on_steps.any() else 0.0
-    cloud_slope = float(np.degrees(np.arctan(np.polyfit(s[on_steps], h[on_steps], 1)[0]))) if on_steps.sum() > 3 else 0.0
+    cloud_slope = float(np.degrees(np.arctan(geo.fit_line(s[on_steps], h[on_steps])[0]))) if on_steps.sum() > 3 else 0.0
     lattice_slope = float(np.degrees(np.arctan2(r, t)))
     log.debug("band depth %.3f rise, level rms %.4f m, cloud slope %.1f vs lattice %.1f deg", band_depth, level_rms,
               cloud_slope, lattice_slope)
@@ -1397,7 +1397,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
     # envelope plane through the nosings (the thesis's stair plane A, B, C, D)
     ns_arr = np.array([[ns, nh] for ns, nh, _ in nosings])
     if len(ns_arr) >= 2:
-        slope_fit = np.polyfit(ns_arr[:, 0], ns_arr[:, 1], 1)[0]
+        slope_fit = geo.fit_line(ns_arr[:, 0], ns_arr[:, 1])[0]
     else:
         slope_fit = r / t
     normal_g = geo.unit(np.array([-slope_fit * d[0], -slope_fit * d[1], 1.0]))

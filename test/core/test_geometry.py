@@ -40,6 +40,21 @@ def test_cell_ids_number_cells_in_sorted_order():
     assert np.array_equal(ids, expected.reshape(-1))
 
 
+@pytest.mark.parametrize("n", [2, 3, 40, 2000])
+def test_fit_line_is_numpys_weighted_least_squares(n):
+    """A line through noisy points, with and without weights, as np.polyfit fits it (whose weights
+    multiply the residuals: the square roots of fit_line's)."""
+    rng = np.random.default_rng(n)
+    x = np.round(rng.uniform(-12.0, 12.0, n)) if n > 2 else np.array([-3.0, 5.0])
+    y = 0.31 * x - 1.7 + rng.normal(0.0, 0.02, n)
+    weight = rng.uniform(0.1, 2.0, n)
+    for w in (None, weight):
+        slope, intercept = geo.fit_line(x, y, w)
+        expected = np.polyfit(x, y, 1, w=None if w is None else np.sqrt(w))
+        assert slope == pytest.approx(expected[0], rel=1e-9, abs=1e-12)
+        assert intercept == pytest.approx(expected[1], rel=1e-9, abs=1e-12)
+
+
 def test_index_groups_are_unique_and_nonzero():
     values = np.random.default_rng(1).integers(-5, 40, 3000)
     distinct, groups = geo.index_groups(values)
