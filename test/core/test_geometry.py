@@ -1,4 +1,4 @@
-"""geometry building blocks against the open3d routines they stand in for."""
+"""geometry building blocks against the open3d and numpy routines they stand in for."""
 from __future__ import annotations
 
 import numpy as np
