@@ -967,6 +967,25 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
     return np.linalg.eigh(pooled)[1][:, 0]
 
 
+FLOOR_EDGE_BAND_M, FLOOR_EDGE_MIN_NORMAL_Z = 0.02, 0.9  # the floor's returns: this near its height, facing up
+
+
+def _floor_edge(g_pts, g_nrm, floor_h, d, lat_dir, p, observed_at, a, t, min_points) -> Optional[float]:
+    """The front edge of the floor a flight goes down from, along d: the floor's returns nearest the
+    drop, across the flight's observed points and within a run of the lattice's nosing 0, or None."""
+    lat_seen = geo.rows_times(geo.take_rows(p, observed_at)[:, :2], lat_dir)
+    if len(lat_seen) == 0:
+        return None
+    on_floor = np.flatnonzero((np.abs(g_pts[:, 2] - floor_h) < FLOOR_EDGE_BAND_M)
+                              & (g_nrm[:, 2] > FLOOR_EDGE_MIN_NORMAL_Z))
+    xy = geo.take_rows(g_pts, on_floor)[:, :2]
+    lat, s = geo.rows_times(xy, lat_dir), geo.rows_times(xy, d)
+    near = (lat >= lat_seen.min()) & (lat <= lat_seen.max()) & (s >= a - 0.5 * t) & (s <= a + t)
+    if np.count_nonzero(near) < min_points:
+        return None
+    return float(geo.sorted_percentiles(np.sort(s[near]), 2)[0])
+
+
 def _one_of(values: np.ndarray, wanted: list) -> np.ndarray:
     """np.isin(values, wanted) for a few wanted step indices: a comparison each costs less than
     np.isin's set-up."""
@@ -1249,6 +1268,14 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
             # heights too, HDL-32E 29113's first with 8 returns past its lattice nosing)
             if not (risers_unseen and on_level(j) >= 2 * min_pts and edge - (a + j * t) > LATE_TREAD_EDGE_M):
                 return edge, True
+        if j == 0 and direction == "down":
+            # the floor's own front edge, whose returns the profile leaves out, where the lattice
+            # puts it a run or more away (URG 1116: the floor is the first tread below the landing,
+            # its edge at -1.02 m, the lattice's nosing at -1.26, hung on the one tread below it);
+            # near it the lattice, fitted on every tread's edge, is the finer measure
+            floor_edge = _floor_edge(g_pts, g_nrm, floor_h, d, lat_dir, p, observed_at, a, t, min_pts)
+            if floor_edge is not None and abs(floor_edge - a) > cfg.max_run_deviation_m:
+                return floor_edge, True
         return a + j * t, False
 
     levels = []  # (height, measured) of the lower level of step 1 ... upper level of step n
@@ -1282,6 +1309,11 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         # lattice places that nosing, as it does a hidden riser's
         nosings[0] = (a + steps[0] * t, nosings[0][1], False)
         runs[0] = abs(nosings[1][0] - nosings[0][0])
+    if direction == "down" and len(runs) >= 2 and all(ok for _, _, ok in nosings):
+        # seen from above, the lattice's run hangs on the treads' strips below the floor: one strip
+        # when the floor is the first tread, whose run is then its start's (URG 1116: 0.443 m for
+        # nosings measured 0.333 and 0.341 apart). Every nosing measured, their run is the flight's
+        t = float(geo.sorted_median(np.sort(runs)))
     # a flight ends where its steps stop being regular (a landing, a wall, the field of view)
     n_ok = len(steps)
     for i, rise in enumerate(rises):

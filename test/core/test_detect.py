@@ -889,6 +889,23 @@ def test_descending_flight_counted_past_a_tread_seen_poorly(seed, sensor):
     _assert_within_tol(stair, truth, ("rise_m", "run_m"))
 
 
+# URG 1116 and 6106 (seed sets 1000 and 6000): a tilting laser on the landing sees it as a strip,
+# and the first tread below, with far more returns, is taken for the floor. Only one tread's strip
+# lies below that floor, so the lattice's run stayed at its start (0.44 m for 0.34) and its nosing
+# of the floor's edge a quarter metre off; the landing's and the next tread's edges, measured, were
+# right. The floor's edge is measured too, and the run taken from the measured nosings
+@pytest.mark.parametrize("seed", [1116, 6106])
+def test_descending_flight_whose_floor_is_its_first_tread_takes_its_run_from_the_nosings(seed):
+    stair, truth = _seeded_flight("descending", seed, "urg04lx")
+    assert stair.direction == "down" and stair.steps == truth.steps_visible, (stair.direction, stair.steps)
+    _assert_within_tol(stair, truth, ("rise_m", "run_m", "slope_deg"))
+    # the landing's edge, along the climb (6106's width is 0.39 m short, which moves the nosing's
+    # midpoint across: a matter of its own)
+    first = 0.5 * (np.array(stair.first_nosing_left) + np.array(stair.first_nosing_right))
+    left, right = truth.nosings[0]
+    assert abs(np.dot(first - 0.5 * (np.array(left) + np.array(right)), truth.climb_direction)) < 0.03
+
+
 # ... but not beside the floor below, nor above the robot's level: bridged there, HDL-32E 12091's flight
 # ran on into the floor below (5 steps for 3 in view) and URG 4066's up a structure above its
 # landing (10 for 6)
