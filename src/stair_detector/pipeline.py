@@ -970,20 +970,30 @@ def _strip_direction(xy: np.ndarray, h: np.ndarray, max_run_m: float) -> Optiona
 FLOOR_EDGE_BAND_M, FLOOR_EDGE_MIN_NORMAL_Z = 0.02, 0.9  # the floor's returns: this near its height, facing up
 
 
+def _floor_band(g_pts, floor_h, d, band_m, facing_up=None) -> tuple:
+    """(lateral, abscissa) along d of the returns within band_m of the floor's height, and among
+    `facing_up` (a mask) where given: projected after selecting, the band's rows alone."""
+    near = np.abs(g_pts[:, 2] - floor_h) < band_m
+    xy = geo.take_rows(g_pts, near if facing_up is None else near & facing_up)[:, :2]
+    return geo.rows_times(xy, np.array([-d[1], d[0]])), geo.rows_times(xy, d)
+
+
+def _front_edge(s: np.ndarray) -> float:
+    """A tread's (or the floor's) front edge along the climb: its returns nearest the level below."""
+    return float(geo.sorted_percentiles(np.sort(s), 2)[0])
+
+
 def _floor_edge(g_pts, g_nrm, floor_h, d, lat_dir, p, observed_at, a, t, min_points) -> Optional[float]:
     """The front edge of the floor a flight goes down from, along d: the floor's returns nearest the
     drop, across the flight's observed points and within a run of the lattice's nosing 0, or None."""
     lat_seen = geo.rows_times(geo.take_rows(p, observed_at)[:, :2], lat_dir)
     if len(lat_seen) == 0:
         return None
-    on_floor = np.flatnonzero((np.abs(g_pts[:, 2] - floor_h) < FLOOR_EDGE_BAND_M)
-                              & (g_nrm[:, 2] > FLOOR_EDGE_MIN_NORMAL_Z))
-    xy = geo.take_rows(g_pts, on_floor)[:, :2]
-    lat, s = geo.rows_times(xy, lat_dir), geo.rows_times(xy, d)
+    lat, s = _floor_band(g_pts, floor_h, d, FLOOR_EDGE_BAND_M, g_nrm[:, 2] > FLOOR_EDGE_MIN_NORMAL_Z)
     near = (lat >= lat_seen.min()) & (lat <= lat_seen.max()) & (s >= a - 0.5 * t) & (s <= a + t)
     if np.count_nonzero(near) < min_points:
         return None
-    return float(geo.sorted_percentiles(np.sort(s[near]), 2)[0])
+    return _front_edge(s[near])
 
 
 def _one_of(values: np.ndarray, wanted: list) -> np.ndarray:
@@ -1061,12 +1071,11 @@ def _floor_is_a_tread(g_pts, floor_h, d, lat_steps, a, t) -> bool:
     if a <= 0.0 or len(lat_steps) < 10:
         return False
     lat_lo, lat_hi = geo.sorted_percentiles(np.sort(lat_steps), [5, 95])
-    lat = geo.rows_times(g_pts[:, :2], np.array([-d[1], d[0]]))
-    s = geo.rows_times(g_pts[:, :2], d)
-    level = (np.abs(g_pts[:, 2] - floor_h) < 0.03) & (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
+    lat, s = _floor_band(g_pts, floor_h, d, 0.03)
+    level = (lat > lat_lo) & (lat < lat_hi) & (s < a + t)
     if level.sum() < 10:
         return False
-    front_edge = float(geo.sorted_percentiles(np.sort(s[level]), 2)[0])
+    front_edge = _front_edge(s[level])
     return is_strip(s[level], t) and -TREAD_EDGE_AHEAD * t <= front_edge - a <= TREAD_EDGE_BEHIND * t
 
 
@@ -1263,7 +1272,7 @@ def _measure(fit, d, idx, p, s, h, weight, overhung, g_pts, g_nrm, floor_h, R, c
         m = tj == j
         if m.sum() >= 3:
             # the tread's front edge: its points nearest the lower level
-            edge = float(geo.sorted_percentiles(np.sort(s[m]), 2)[0])
+            edge = _front_edge(s[m])
             # (a tread of a few returns is no tread to trust: a ramp's ring arcs climb at regular
             # heights too, HDL-32E 29113's first with 8 returns past its lattice nosing)
             if not (risers_unseen and on_level(j) >= 2 * min_pts and edge - (a + j * t) > LATE_TREAD_EDGE_M):
