@@ -408,10 +408,10 @@ def _lattice_from_risers(points: "_Profile", t: float, tol_m: float, min_returns
     rises = rises[np.isfinite(rises) & (rises > 0)]
     if len(rises) == 0:
         return None
-    r = float(np.median(rises))
+    r = float(sorted_median(np.sort(rises)))
     seen = np.isfinite(tops)
     # riser k of the grid is nosing j = k + offset of the lattice
-    offset = float(np.median(np.round(tops[seen] / r) - risers[seen]))
+    offset = float(sorted_median(np.sort(np.round(tops[seen] / r) - risers[seen])))
     return phase - offset * t, r
 
 
